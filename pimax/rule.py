@@ -1,0 +1,157 @@
+"""The learning rule of SPEC.md §1, for one controller.
+
+Every function here is written for a single, unbatched controller and is pure,
+so callers `jit` and `vmap` it at the call site (a batch of runs, the
+controllers of a chain).
+
+Conventions:
+  * ``k = n + 1`` is the index of the sample being absorbed. The caller picks
+    the policy step ``eta`` from a schedule of ``k`` (`pimax.schedules`), so the
+    rule itself never hides a learning-rate choice.
+  * After the replicator step every entry of ``alpha`` is clamped to at least
+    ``floor`` and its row renormalised (`clamp_rows`). The paper is silent on
+    this; it keeps alpha a distribution for any eta (a large eta can push an
+    entry negative).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LearnerState:
+  """What one controller knows. All fields are arrays."""
+
+  p: jax.Array  # (S,) float: sampled sensor distribution p(s)
+  delta: jax.Array  # (S, A, S) float: sampled world model delta(s'|s,a)
+  alpha: jax.Array  # (S, A) float: policy alpha(a|s), rows sum to 1
+  n: jax.Array  # () int32: number of updates so far
+  n_sa: jax.Array  # (S, A) int32: visits of each (s, a) row
+
+  def replace(self, **kw) -> "LearnerState":
+    return dataclasses.replace(self, **kw)
+
+  @property
+  def n_s(self) -> int:
+    return self.alpha.shape[-2]
+
+  @property
+  def n_a(self) -> int:
+    return self.alpha.shape[-1]
+
+
+def init(n_s: int, n_a: int, dtype=jnp.float32) -> LearnerState:
+  """The starting state: uniform p, delta and alpha, counters zero."""
+  if n_s < 1 or n_a < 1:
+    raise ValueError(f"n_s and n_a must be >= 1, got n_s={n_s}, n_a={n_a}")
+  return LearnerState(
+      p=jnp.full((n_s,), 1.0 / n_s, dtype),
+      delta=jnp.full((n_s, n_a, n_s), 1.0 / n_s, dtype),
+      alpha=jnp.full((n_s, n_a), 1.0 / n_a, dtype),
+      n=jnp.zeros((), jnp.int32),
+      n_sa=jnp.zeros((n_s, n_a), jnp.int32),
+  )
+
+
+def _xlogy2(x, y):
+  """x * log2(y) with 0 * log 0 = 0."""
+  safe = jnp.where(x > 0, y, 1.0)
+  return jnp.where(x > 0, x * jnp.log2(safe), 0.0)
+
+
+def transition(alpha: jax.Array, delta: jax.Array) -> jax.Array:
+  """q(s'|s) = sum_a alpha(a|s) delta(s'|s,a); shape (S, S)."""
+  return jnp.einsum("sa,sat->st", alpha, delta)
+
+
+def policy_gradient(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
+  """F(s,a) = p(s) sum_s' delta(s'|s,a) log2(q(s'|s)/r(s')), i.e. dI/dalpha.
+
+  This is the partial derivative of `intrinsic_pi` with respect to alpha with
+  p and delta held fixed (SPEC §1). Shape (S, A).
+  """
+  q = transition(alpha, delta)
+  r = p @ q
+  ratio = jnp.where(q > 0, q, 1.0) / jnp.where(r > 0, r, 1.0)[None, :]
+  log_ratio = jnp.where(q > 0, jnp.log2(ratio), 0.0)  # (S, S')
+  return p[:, None] * jnp.einsum("sat,st->sa", delta, log_ratio)
+
+
+def pi_of(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
+  """I(S';S) = sum_s p(s) sum_s' q(s'|s) log2(q(s'|s)/r(s')) in bits."""
+  q = transition(alpha, delta)
+  r = p @ q
+  joint = p[:, None] * q
+  return jnp.sum(_xlogy2(joint, q)) - jnp.sum(_xlogy2(r, r))
+
+
+def intrinsic_pi(state: LearnerState) -> jax.Array:
+  """The predictive information the controller believes in, in bits."""
+  return pi_of(state.p, state.delta, state.alpha)
+
+
+def update(state: LearnerState, s, a, s_next, eta, floor: float = 1e-6) -> LearnerState:
+  """Absorbs one transition (s, a, s') and takes one natural-gradient step.
+
+  Args:
+    state: the controller before the transition.
+    s, a, s_next: int scalars, the observed transition.
+    eta: scalar array, the policy step size eta_k for k = state.n + 1.
+    floor: lower clamp for alpha entries before each row is renormalised.
+
+  Returns:
+    The updated LearnerState. The gradient uses the updated p and delta and
+    the previous alpha (SPEC §1's typo fix).
+  """
+  dtype = state.p.dtype
+  k = (state.n + 1).astype(dtype)
+  m_int = state.n_sa[s, a] + 1
+  m = m_int.astype(dtype)
+  onehot = jax.nn.one_hot(s_next, state.n_s, dtype=dtype)
+
+  # k/(k+1) x + e/(k+1) written as x + (e - x)/(k+1): the same number, with
+  # less float32 rounding over 10^6 updates.
+  p = state.p + (onehot - state.p) / (k + 1)
+  row = state.delta[s, a] + (onehot - state.delta[s, a]) / (m + 1)
+  delta = state.delta.at[s, a].set(row)
+
+  alpha = state.alpha
+  f = policy_gradient(p, delta, alpha)
+  mean_f = jnp.sum(alpha * f, axis=-1, keepdims=True)
+  alpha = alpha + jnp.asarray(eta, dtype) * alpha * (f - mean_f)
+  alpha = clamp_rows(alpha, floor)
+
+  return LearnerState(
+      p=p,
+      delta=delta,
+      alpha=alpha,
+      n=state.n + 1,
+      n_sa=state.n_sa.at[s, a].set(m_int),
+  )
+
+
+def clamp_rows(alpha: jax.Array, floor: float) -> jax.Array:
+  """Clamps each entry to >= floor and renormalises each row to sum 1.
+
+  The renormalisation rescales only the mass above the floor, so clamped
+  entries stay at ``floor`` and no entry falls below it however far a large
+  eta overshot; a row with nothing to clamp is only divided by its sum.
+  """
+  x = jnp.maximum(alpha, floor)
+  plain = x / jnp.sum(x, axis=-1, keepdims=True)
+  excess = x - floor
+  free = 1.0 - floor * alpha.shape[-1]
+  pinned = floor + excess * (free / jnp.sum(excess, axis=-1, keepdims=True))
+  # Plain division where nothing was clamped: subtracting and re-adding the
+  # floor costs two roundings a step, which bias float32 alpha over 10^3 steps.
+  return jnp.where(jnp.any(alpha < floor, axis=-1, keepdims=True), pinned, plain)
+
+
+def act(key: jax.Array, state: LearnerState, s) -> jax.Array:
+  """Samples a ~ Categorical(alpha[s]) (int32 scalar)."""
+  return jax.random.categorical(key, jnp.log(state.alpha[s])).astype(jnp.int32)

@@ -1,0 +1,1 @@
+"""Worlds the learning rule can live in."""

@@ -1,0 +1,197 @@
+"""pimax.rule against the plain-loop float64 reference and hand-derived cases."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pimax import rule, schedules
+from tests.reference import RefLearner
+
+
+def _transitions(rng, n_s, n_a, count):
+  return rng.integers(0, n_s, count), rng.integers(0, n_a, count), rng.integers(0, n_s, count)
+
+
+def _run_pimax(n_s, n_a, s, a, t, etas, dtype, floor=1e-6):
+  upd = jax.jit(rule.update, static_argnames="floor")
+
+  def body(state, x):
+    return upd(state, x[0], x[1], x[2], x[3].astype(dtype), floor), None
+
+  xs = (jnp.asarray(s), jnp.asarray(a), jnp.asarray(t), jnp.asarray(etas, dtype))
+  state, _ = jax.lax.scan(lambda c, x: (rule.update(c, *x[:3], x[3], floor), None),
+                          rule.init(n_s, n_a, dtype), xs)
+  return state
+
+
+@pytest.mark.parametrize("n_s,n_a", [(2, 2), (3, 5), (5, 3), (4, 4)])
+def test_update_matches_reference_float32(n_s, n_a):
+  rng = np.random.default_rng(n_s * 10 + n_a)
+  count = 1000
+  s, a, t = _transitions(rng, n_s, n_a, count)
+  # A large constant-ish step so alpha actually moves far from uniform.
+  etas = np.array([max(1.0 / (k + 2), 0.05) for k in range(count)])
+  ref = RefLearner(n_s, n_a)
+  for i in range(count):
+    ref.update(int(s[i]), int(a[i]), int(t[i]), float(etas[i]))
+  got = _run_pimax(n_s, n_a, s, a, t, etas, jnp.float32)
+  want = ref.arrays()
+  for name in ("p", "delta", "alpha"):
+    np.testing.assert_allclose(np.asarray(getattr(got, name)), want[name], rtol=1e-5, atol=1e-7,
+                               err_msg=name)
+  assert int(got.n) == want["n"] == count
+  np.testing.assert_array_equal(np.asarray(got.n_sa), want["n_sa"])
+  assert abs(float(rule.intrinsic_pi(got)) - ref.pi()) < 1e-5
+  assert np.abs(want["alpha"] - 1.0 / n_a).max() > 0.05, "test too weak: alpha never moved"
+
+
+@pytest.mark.parametrize("n_s,n_a", [(3, 2), (4, 4)])
+def test_update_matches_reference_float64(n_s, n_a):
+  rng = np.random.default_rng(7 + n_s)
+  count = 1000
+  s, a, t = _transitions(rng, n_s, n_a, count)
+  etas = np.array([max(1.0 / (k + 2), 0.05) for k in range(count)])
+  ref = RefLearner(n_s, n_a)
+  for i in range(count):
+    ref.update(int(s[i]), int(a[i]), int(t[i]), float(etas[i]))
+  with jax.enable_x64(True):
+    got = _run_pimax(n_s, n_a, s, a, t, etas, jnp.float64)
+    want = ref.arrays()
+    for name in ("p", "delta", "alpha"):
+      np.testing.assert_allclose(np.asarray(getattr(got, name)), want[name], rtol=1e-12, atol=1e-14,
+                                 err_msg=name)
+    np.testing.assert_array_equal(np.asarray(got.n_sa), want["n_sa"])
+
+
+def test_gradient_is_finite_difference_of_pi():
+  rng = np.random.default_rng(3)
+  n_s, n_a = 3, 4
+  with jax.enable_x64(True):
+    p = rng.dirichlet(np.ones(n_s))
+    delta = rng.dirichlet(np.ones(n_s), size=(n_s, n_a))
+    alpha = rng.dirichlet(np.ones(n_a), size=n_s)
+    f = np.asarray(rule.policy_gradient(jnp.asarray(p), jnp.asarray(delta), jnp.asarray(alpha)))
+    h = 1e-6
+    fd = np.zeros_like(f)
+    for s in range(n_s):
+      for a in range(n_a):
+        up, dn = alpha.copy(), alpha.copy()
+        up[s, a] += h
+        dn[s, a] -= h
+        fd[s, a] = (float(rule.pi_of(p, delta, jnp.asarray(up))) -
+                    float(rule.pi_of(p, delta, jnp.asarray(dn)))) / (2 * h)
+    # The +log2(e) terms of d(q log q) and d(r log r) cancel: F is the exact derivative.
+    np.testing.assert_allclose(f, fd, rtol=1e-6, atol=1e-9)
+    assert np.abs(f).max() > 1e-3
+
+
+def test_hand_derived_two_state_case():
+  # S = A = 2. Start uniform. Observe (0, 1, 1): k = 1, m = 1.
+  st = rule.update(rule.init(2, 2), 0, 1, 1, jnp.float32(0.5))
+  # p = 1/2 * [1/2, 1/2] + [0, 1]/2 = [1/4, 3/4]
+  np.testing.assert_allclose(st.p, [0.25, 0.75], rtol=1e-6)
+  # delta[0,1] = 1/2 * [1/2,1/2] + [0,1]/2 = [1/4, 3/4]; other rows untouched.
+  np.testing.assert_allclose(st.delta[0, 1], [0.25, 0.75], rtol=1e-6)
+  np.testing.assert_allclose(st.delta[0, 0], [0.5, 0.5])
+  np.testing.assert_allclose(st.delta[1], [[0.5, 0.5], [0.5, 0.5]])
+  assert int(st.n) == 1 and np.asarray(st.n_sa).tolist() == [[0, 1], [0, 0]]
+  # q(.|0) = 1/2 [1/2,1/2] + 1/2 [1/4,3/4] = [3/8, 5/8]; q(.|1) = [1/2, 1/2]
+  # r = 1/4 [3/8,5/8] + 3/4 [1/2,1/2] = [15/32, 17/32]
+  # F(0,a) = 1/4 sum_t delta[0,a,t] log2(q(t|0)/r(t)); F(1, .) = 3/4 * sum 1/2 log2(16/15 * 16/17)
+  l0 = np.log2((3 / 8) / (15 / 32))
+  l1 = np.log2((5 / 8) / (17 / 32))
+  f00 = 0.25 * (0.5 * l0 + 0.5 * l1)
+  f01 = 0.25 * (0.25 * l0 + 0.75 * l1)
+  mean = 0.5 * (f00 + f01)
+  a00 = 0.5 + 0.5 * 0.5 * (f00 - mean)
+  np.testing.assert_allclose(st.alpha[0], [a00, 1 - a00], rtol=1e-5)
+  # Row 1: delta rows equal, so F(1,0) = F(1,1): alpha[1] stays uniform.
+  np.testing.assert_allclose(st.alpha[1], [0.5, 0.5], rtol=1e-6)
+  # Intrinsic PI of the new state by hand.
+  q0 = np.array([a00 * 0.5 + (1 - a00) * 0.25, a00 * 0.5 + (1 - a00) * 0.75])
+  q1 = np.array([0.5, 0.5])
+  r = 0.25 * q0 + 0.75 * q1
+  want = 0.25 * np.sum(q0 * np.log2(q0 / r)) + 0.75 * np.sum(q1 * np.log2(q1 / r))
+  np.testing.assert_allclose(float(rule.intrinsic_pi(st)), want, rtol=1e-5)
+
+
+def test_pi_of_deterministic_two_state_flip_is_one_bit():
+  # s' = 1 - s surely, p uniform: I = log2 2 = 1 bit; uniform mixing: 0 bits.
+  delta = jnp.array([[[0.0, 1.0]], [[1.0, 0.0]]])
+  alpha = jnp.ones((2, 1))
+  assert float(rule.pi_of(jnp.array([0.5, 0.5]), delta, alpha)) == pytest.approx(1.0)
+  assert float(rule.intrinsic_pi(rule.init(2, 2))) == pytest.approx(0.0, abs=1e-7)
+
+
+@pytest.mark.parametrize("eta", [1e3, 1e6, -1e3])
+def test_alpha_rows_stay_distributions_for_extreme_eta(eta):
+  rng = np.random.default_rng(1)
+  st = rule.init(4, 4)
+  floor = 1e-6
+  for s, a, t in zip(*_transitions(rng, 4, 4, 50)):
+    st = rule.update(st, s, a, t, jnp.float32(eta), floor)
+  alpha = np.asarray(st.alpha)
+  assert np.all(np.isfinite(alpha))
+  np.testing.assert_allclose(alpha.sum(-1), 1.0, rtol=1e-5)
+  assert alpha.min() >= floor * (1 - 1e-6)
+  assert np.isclose(alpha.min(), floor, rtol=1e-3), "eta this large must hit the floor" 
+
+
+def test_jit_equals_eager():
+  rng = np.random.default_rng(5)
+  st_e = st_j = rule.init(3, 4)
+  upd_j = jax.jit(rule.update)
+  for s, a, t in zip(*_transitions(rng, 3, 4, 20)):
+    st_e = rule.update(st_e, s, a, t, jnp.float32(0.3))
+    st_j = upd_j(st_j, s, a, t, jnp.float32(0.3))
+  chex.assert_trees_all_close(st_e, st_j, rtol=1e-6)
+
+
+def test_vmap_equals_loop_and_compiles_once():
+  rng = np.random.default_rng(6)
+  batch = 5
+  s, a, t = (x.reshape(batch, 30) for x in _transitions(rng, 3, 3, batch * 30))
+
+  @jax.jit
+  @chex.assert_max_traces(n=1)
+  def run(ss, aa, tt):
+    def one(ss, aa, tt):
+      def body(c, x):
+        return rule.update(c, x[0], x[1], x[2], schedules.floored(c.n + 1, 0.05)), None
+      return jax.lax.scan(body, rule.init(3, 3), (ss, aa, tt))[0]
+    return jax.vmap(one)(ss, aa, tt)
+
+  batched = run(s, a, t)
+  run(s[::-1].copy(), a, t)  # a second call with new values must not retrace
+  for i in range(batch):
+    st = rule.init(3, 3)
+    for j in range(30):
+      st = rule.update(st, s[i, j], a[i, j], t[i, j], schedules.floored(st.n + 1, 0.05))
+    chex.assert_trees_all_close(jax.tree.map(lambda x: x[i], batched), st, rtol=1e-5, atol=1e-7)
+
+
+def test_act_samples_the_policy_row():
+  st = rule.init(2, 3).replace(alpha=jnp.array([[0.7, 0.2, 0.1], [0.0, 0.0, 1.0]]))
+  keys = jax.random.split(jax.random.key(0), 20000)
+  a0 = jax.vmap(lambda k: rule.act(k, st, 0))(keys)
+  a1 = jax.vmap(lambda k: rule.act(k, st, 1))(keys)
+  freq = np.bincount(np.asarray(a0), minlength=3) / len(keys)
+  np.testing.assert_allclose(freq, [0.7, 0.2, 0.1], atol=0.015)
+  assert np.all(np.asarray(a1) == 2)
+
+
+def test_clamped_steps_match_reference_float64():
+  # eta large enough that entries hit the floor: the clamp path vs the reference.
+  rng = np.random.default_rng(11)
+  s, a, t = _transitions(rng, 3, 3, 200)
+  etas = np.full(200, 200.0)
+  ref = RefLearner(3, 3)
+  for i in range(200):
+    ref.update(int(s[i]), int(a[i]), int(t[i]), 200.0)
+  with jax.enable_x64(True):
+    got = _run_pimax(3, 3, s, a, t, etas, jnp.float64)
+    want = ref.arrays()["alpha"]
+    assert np.isclose(want.min(), 1e-6), "test too weak: the floor was never hit"
+    np.testing.assert_allclose(np.asarray(got.alpha), want, rtol=1e-9, atol=1e-14)
