@@ -1,0 +1,178 @@
+"""The robot chain is physically sane (MuJoCo C for long runs, MJX for agreement)."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from pimax.world import chain, step
+
+P = chain.ChainParams()
+
+
+def _wheel_velocity_after_switch(model, idx, steps):
+  d = mujoco.MjData(model)
+  d.ctrl[:] = -0.75 * P.v_max
+  for _ in range(300):
+    mujoco.mj_step(model, d)
+  v0 = d.qvel[idx.wheel_qvel[0]]
+  d.ctrl[:] = 0.75 * P.v_max
+  out = {}
+  for k in range(1, max(steps) + 1):
+    mujoco.mj_step(model, d)
+    if k in steps:
+      out[k] = d.qvel[idx.wheel_qvel[0]]
+  return v0, out
+
+
+def test_names_and_sizes():
+  m = chain.build(3)
+  for i in range(3):
+    assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"robot_{i}") >= 0
+    for side in ("left", "right"):
+      assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"wheel_{side}_{i}") >= 0
+      assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"wheel_{side}_{i}") >= 0
+  for i in (1, 2):
+    j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"link_{i}")
+    np.testing.assert_allclose(m.jnt_range[j], [-0.9, 0.9])
+  assert m.nu == 6 and m.npair == 3 * 6
+  np.testing.assert_allclose(m.actuator_ctrlrange[0], [-P.v_max, P.v_max])
+
+
+def test_bad_params_are_refused_by_name():
+  with pytest.raises(ValueError, match="physics.hinge_range=1.6"):
+    chain.mjcf(3, chain.ChainParams(hinge_range=1.6))
+  with pytest.raises(ValueError, match="physics.torque_limit=-1"):
+    chain.build(1, chain.ChainParams(torque_limit=-1))
+  with pytest.raises(ValueError, match="robots=0"):
+    chain.build(0)
+
+
+def test_wheel_lag():
+  m = chain.build(1)
+  steps_per_s = round(1 / P.timestep)
+  v0, v = _wheel_velocity_after_switch(m, chain.indices(m, 1), (P.substeps, P.substeps + steps_per_s))
+  change = 1.5 * P.v_max
+  assert v0 == pytest.approx(-0.75 * P.v_max, rel=1e-3)
+  frac_01 = (v[P.substeps] - v0) / change
+  frac_11 = (v[P.substeps + steps_per_s] - v0) / change
+  assert 0.2 <= frac_01 <= 0.8, frac_01
+  assert frac_11 > 0.9, frac_11
+
+
+def test_driving_straight_does_not_slip_and_turning_in_place_works():
+  m = chain.build(1)
+  idx = chain.indices(m, 1)
+  d = mujoco.MjData(m)
+  d.ctrl[:] = 0.75 * P.v_max
+  for _ in range(200):
+    mujoco.mj_step(m, d)
+  x0, t0 = d.qpos[0], d.time
+  for _ in range(300):
+    mujoco.mj_step(m, d)
+  body_speed = (d.qpos[0] - x0) / (d.time - t0)
+  wheel = d.qvel[idx.wheel_qvel[0]]
+  slip = 1 - body_speed / (wheel * P.wheel_radius)
+  assert abs(slip) <= 0.05, slip
+  assert abs(d.qpos[1]) < 1e-3 and abs(d.qpos[3]) < 1e-3  # straight: no drift, no yaw
+  # Turning in place: opposite wheels, the body spins about its centre.
+  d = mujoco.MjData(m)
+  d.ctrl[:] = [0.75 * P.v_max, -0.75 * P.v_max]
+  for _ in range(300):
+    mujoco.mj_step(m, d)
+  yaw_rate = d.qvel[3]
+  expected = -2 * 0.75 * P.v_max * P.wheel_radius / P.wheel_track  # left forward, right back: clockwise
+  assert yaw_rate == pytest.approx(expected, rel=0.05)
+  assert np.hypot(d.qpos[0], d.qpos[1]) < 0.01
+
+
+@pytest.mark.parametrize("n_robots", [1, 3, 5])
+def test_random_actions_stay_sane(n_robots):
+  m = chain.build(n_robots)
+  idx = chain.indices(m, n_robots)
+  d = mujoco.MjData(m)
+  rng = np.random.default_rng(n_robots)
+  # Bias the commands so the chain travels and meets the walls too.
+  bias = np.tile([1.0, 0.8], n_robots) * 0.5
+  half = P.arena_side / 2
+  worst_hinge, worst_xy, z_lo, z_hi = 0.0, 0.0, np.inf, -np.inf
+  for k in range(10_000):
+    a = np.clip(rng.uniform(-1, 1, 2 * n_robots) + (bias if k % 2000 < 1500 else -bias), -1, 1)
+    d.ctrl[:] = a * P.v_max
+    for _ in range(P.substeps):
+      mujoco.mj_step(m, d)
+    if n_robots > 1:
+      worst_hinge = max(worst_hinge, np.abs(d.qpos[list(idx.link_qpos)]).max())
+    xy = d.xpos[list(idx.robot_body), :2]
+    worst_xy = max(worst_xy, np.abs(xy).max())
+    z = d.xpos[list(idx.robot_body), 2]
+    z_lo, z_hi = min(z_lo, z.min()), max(z_hi, z.max())
+  assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+  # Soft MuJoCo limit (time constant 0.02 s): measured overshoot <= 0.04 rad under impacts.
+  assert worst_hinge <= 0.9 + 0.05, worst_hinge
+  assert worst_xy <= half - P.body_diameter / 2 + 0.01, worst_xy
+  # On the floor: the disc centre stays at axle height within 2 mm (contact softness).
+  assert abs(z_lo - P.wheel_radius) < 2e-3 and abs(z_hi - P.wheel_radius) < 2e-3
+  # Upright: every body's z axis points up (no flips).
+  zaxes = d.xmat[list(idx.robot_body)].reshape(-1, 3, 3)[:, 2, 2]
+  assert np.all(zaxes > 0.999)
+
+
+def test_walls_stop_the_robot():
+  m = chain.build(1)
+  d = mujoco.MjData(m)
+  d.ctrl[:] = P.v_max
+  for _ in range(int(40 / P.timestep)):  # 0.2 m/s for 40 s: would reach 8 m without a wall
+    mujoco.mj_step(m, d)
+  assert 3.5 < d.qpos[0] <= 4.0 - P.body_diameter / 2 + 0.01
+
+
+@pytest.fixture(scope="module", params=[1, 3])
+def mjx_chain(request):
+  n = request.param
+  m = chain.build(n)
+  mm = step.put_model(m)
+  fn = jax.jit(step.make_step(m, n, P))
+  d0 = mjx.forward(mm, mjx.make_data(mm))
+  return n, m, mm, fn, d0
+
+
+def test_mjx_agrees_with_mujoco_c(mjx_chain):
+  """100 control steps (1000 physics steps) of the same random actions.
+
+  Tolerance 2e-3 on every qpos coordinate (m or rad) and 2e-3 on the sensors:
+  MJX runs in float32 and C in float64, and rounding grows through the contact
+  dynamics; we measured <= 6e-5 on both chains. A model difference the size of
+  a 5 % gain change moves the wheels by > 1e-2 in this time.
+  """
+  n, m, mm, fn, d = mjx_chain
+  rng = np.random.default_rng(0)
+  acts = rng.uniform(-1, 1, (100, 2 * n)).astype(np.float32)
+  dc = mujoco.MjData(m)
+  mujoco.mj_forward(m, dc)
+  worst_q, worst_s = 0.0, 0.0
+  for k in range(100):
+    d, sens, pos = fn(mm, d, jnp.asarray(acts[k]))
+    dc.ctrl[:] = acts[k] * P.v_max
+    for _ in range(P.substeps):
+      mujoco.mj_step(m, dc)
+    worst_q = max(worst_q, np.abs(np.asarray(d.qpos) - dc.qpos).max())
+    worst_s = max(worst_s, np.abs(np.asarray(sens) - step.sensors_of(m, n, dc.qvel, P.v_max)).max())
+  assert worst_q < 2e-3 and worst_s < 2e-3, (worst_q, worst_s)
+  assert np.abs(dc.qpos[:2]).max() > 0.01  # the chain actually moved
+
+
+def test_mjx_step_vmaps_over_instances(mjx_chain):
+  n, m, mm, fn, d0 = mjx_chain
+  batch = 3
+  acts = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (batch, 2 * n)), jnp.float32)
+  db = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), d0)
+  out, sens, pos = jax.jit(jax.vmap(step.make_step(m, n, P), in_axes=(None, 0, 0)))(mm, db, acts)
+  assert sens.shape == (batch, 2 * n) and pos.shape == (batch, 2)
+  for i in range(batch):
+    _, s1, p1 = fn(mm, d0, acts[i])
+    np.testing.assert_allclose(sens[i], s1, atol=1e-5)
+    np.testing.assert_allclose(pos[i], p1, atol=1e-6)
+  assert np.all(np.abs(sens) <= 1.0)
