@@ -23,17 +23,62 @@ def main(argv=None) -> int:
   tab.add_argument("--gain", type=float, default=0.5)
   tab.add_argument("--eta-min", type=float, default=1e-3)
 
+  runp = sub.add_parser("run", help="run an experiment file")
+  runp.add_argument("config", type=pathlib.Path)
+  runp.add_argument("--out", type=pathlib.Path, default=None, help="results directory (default results/<name>)")
+  runp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config value, the value parsed as TOML (repeatable)")
+  runp.add_argument("--from", dest="from_", default=None, metavar="DIR[@STEP]",
+                    help="start from the learner (and physics) state of a parent experiment's checkpoint")
+  runp.add_argument("--fresh-physics", action="store_true",
+                    help="with --from: copy only the learners, start the physics afresh")
+  runp.add_argument("--quiet", action="store_true")
+
+  res = sub.add_parser("resume", help="continue an experiment from its latest checkpoint")
+  res.add_argument("dir", type=pathlib.Path)
+  res.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="only to check: a resume with a changed config is refused")
+  res.add_argument("--quiet", action="store_true")
+
   args = parser.parse_args(argv)
   try:
-    if args.cmd == "tabular":
+    if args.cmd in ("run", "resume"):
+      from pimax import config
+      from pimax.engine import runner
+      if args.cmd == "run":
+        exp = config.load(args.config, args.set)
+        out = args.out or pathlib.Path("results") / exp.name
+        e, states, (rows, n_failed) = runner.run(exp, out, args.from_, args.fresh_physics, quiet=args.quiet)
+      else:
+        e, states, (rows, n_failed) = runner.resume(args.dir, args.set, quiet=args.quiet)
+      _report(e, rows, n_failed)
+    elif args.cmd == "tabular":
       from pimax import tabular_job
       tabular_job.run(args.out, world=args.world, n=args.n, steps=args.steps, seeds=args.seeds,
                       log_every=args.log_every, schedule=args.schedule, noise=args.noise,
                       gain=args.gain, eta_min=args.eta_min)
-  except ValueError as e:
+  except (ValueError, FileNotFoundError) as e:
     print(f"pimax: error: {e}", file=sys.stderr)
     return 2
   return 0
+
+
+def _report(e, rows, n_failed):
+  import numpy as np
+  print(f"\n{e.exp.name}: {len(rows)} runs in {e.timing['wall_s']:.1f} s -> {e.out}")
+  print(f"{'config':<10}{'runs':>5}{'intrinsic PI':>16}{'bound':>7}{'recorded PI (MM)':>18}{'win. coverage':>15}")
+  labels = list(dict.fromkeys(r["label"] for r in rows))
+  for lab in labels:
+    rs = [r for r in rows if r["label"] == lab]
+    f = lambda k: np.array([r[k] for r in rs], float)
+    pi, mm, wc = f("intrinsic_pi_final"), f("recorded_pi_mm"), f("windowed_coverage_mean")
+    print(f"{lab:<10}{len(rs):>5}{np.nanmean(pi):>9.3f} ± {np.nanstd(pi):<5.3f}{rs[0]['intrinsic_pi_bound']:>7.2f}"
+          f"{np.nanmean(mm):>11.3f} ± {np.nanstd(mm):<5.3f}{np.nanmean(wc):>10.3f}")
+  if n_failed:
+    failed = [f"run {r['run']} ({r['label']}, seed {r['seed']}) at step {r['failed_at']}" for r in rows
+              if r["status"] == "failed"]
+    print(f"{n_failed} run(s) FAILED (NaN or physics blow-up), frozen there: " + "; ".join(failed))
+  print(f"wrote {e.out}/summary.csv, cohort_*.npz, intrinsic_pi.png, config.json, checkpoints/")
 
 
 if __name__ == "__main__":

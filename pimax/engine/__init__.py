@@ -1,0 +1,1 @@
+"""The engine: many learning chains in lockstep (cohorts), metrics, checkpoints."""

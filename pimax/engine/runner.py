@@ -1,0 +1,306 @@
+"""The host loop: build cohorts, advance them chunk by chunk, checkpoint, write results.
+
+The loop between chunks only logs, checkpoints and drives the progress bar;
+all the work is in each cohort's jitted chunk program.
+
+Layout of a results directory:
+  config.json       fully resolved experiment + layout (device count, runs per cohort) + parent
+  checkpoints/      orbax CheckpointManager, one step per checkpoint
+  summary.csv       one row per run
+  cohort_<i>.npz    time series of cohort i (keys: see `write_results`)
+  intrinsic_pi.png  intrinsic PI over time, one panel per cohort
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import pathlib
+import shutil
+import sys
+import time
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from tqdm import tqdm
+
+from pimax import config as cfg
+from pimax.engine import cohort as co
+
+
+class ResumeError(ValueError):
+  pass
+
+
+def layout(cohorts: list[co.Cohort]) -> dict:
+  return dict(backend=jax.default_backend(), device_count=jax.device_count(),
+              cohorts=[dict(label=c.label, runs=c.size) for c in cohorts])
+
+
+def _manager(out: pathlib.Path, exp: cfg.Experiment) -> ocp.CheckpointManager:
+  opts = ocp.CheckpointManagerOptions(max_to_keep=exp.keep_checkpoints, create=True,
+                                      enable_async_checkpointing=True)
+  return ocp.CheckpointManager((out / "checkpoints").absolute(), options=opts)
+
+
+def _diff(a: dict, b: dict, prefix="") -> list[str]:
+  out = []
+  for k in sorted(set(a) | set(b)):
+    if isinstance(a.get(k), dict) and isinstance(b.get(k), dict):
+      out += _diff(a[k], b[k], prefix + k + ".")
+    elif a.get(k) != b.get(k):
+      out.append(f"{prefix}{k}: {a.get(k)!r} -> {b.get(k)!r}")
+  return out
+
+
+def _parse_from(spec: str):
+  if "@" in spec:
+    d, s = spec.rsplit("@", 1)
+    try:
+      return pathlib.Path(d), int(s)
+    except ValueError:
+      raise cfg.ConfigError(f"--from {spec!r}: the part after @ must be a step number")
+  return pathlib.Path(spec), None
+
+
+class Experiment:
+  """An experiment bound to its results directory."""
+
+  def __init__(self, exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False):
+    self.exp, self.out, self.quiet = exp, pathlib.Path(out), quiet
+    self.timing = dict(wall_s=0.0, steps=0, cohort_s=[])
+    self.runs = co.expand(exp)
+    self.cohorts = [co.Cohort.build(exp, runs) for runs in co.group(self.runs).values()]
+    self.layout = layout(self.cohorts)
+
+  # ------------------------------------------------------------ starting
+  def fresh_states(self):
+    return [c.init_state() for c in self.cohorts]
+
+  def branch_states(self, parent_dir: pathlib.Path, step: int | None, fresh_physics: bool = False):
+    """Initial states copied from the matching runs of a parent experiment's checkpoint."""
+    parent_cfg = json.loads((parent_dir / "config.json").read_text())
+    pexp = cfg.from_dict(parent_cfg["experiment"])
+    parent = Experiment(pexp, parent_dir, quiet=True)
+    pstep, saved = parent.load_checkpoint(step)
+    by_key = {}
+    single_point = len(pexp.physics_points()) == 1
+    for c, sv in zip(parent.cohorts, saved):
+      for j, run in enumerate(c.runs):
+        key = run.match_key()[:4] if single_point else run.match_key()
+        by_key[key] = (c, sv, j)
+    states = []
+    for c in self.cohorts:
+      init = jax.tree.map(np.asarray, c.to_saveable(c.init_state()))
+      for j, run in enumerate(c.runs):
+        key = run.match_key()[:4] if single_point else run.match_key()
+        if key not in by_key:
+          raise cfg.ConfigError(
+              f"--from {parent_dir}: run robots={run.robots} control={run.control!r} bins={run.bins} "
+              f"seed={run.seed} physics={run.physics} has no match in the parent")
+        _, sv, pj = by_key[key]
+        init["learner"] = {k: _set_row(init["learner"][k], j, sv["learner"][k][pj]) for k in init["learner"]}
+        for k in ("s", "key") + (() if fresh_physics else ("physics",)):
+          init[k] = _set_row(init[k], j, sv[k][pj])
+      states.append(c.from_saveable(init))
+    return states, pstep
+
+  # ---------------------------------------------------------- checkpoints
+  def save(self, mngr, step: int, states):
+    items = {f"cohort_{i}": jax.tree.map(np.asarray, c.to_saveable(s))
+             for i, (c, s) in enumerate(zip(self.cohorts, states))}
+    mngr.save(step, args=ocp.args.StandardSave(items))
+
+  def load_checkpoint(self, step: int | None = None):
+    mngr = _manager(self.out, self.exp)
+    steps = mngr.all_steps()
+    if not steps:
+      raise ResumeError(f"{self.out}: no finished checkpoint to resume from")
+    if step is None:
+      step = max(steps)
+    elif step not in steps:
+      raise ResumeError(f"{self.out}: no checkpoint at step {step}; have {sorted(steps)}")
+    template = {f"cohort_{i}": jax.tree.map(np.asarray, c.to_saveable(c.init_state()))
+                for i, c in enumerate(self.cohorts)}
+    restored = mngr.restore(step, args=ocp.args.StandardRestore(template))
+    mngr.close()
+    return step, [restored[f"cohort_{i}"] for i in range(len(self.cohorts))]
+
+  # ------------------------------------------------------------ the loop
+  def run(self, states, start: int = 0, parent: dict | None = None, inject=None) -> list:
+    exp = self.exp
+    self.out.mkdir(parents=True, exist_ok=True)
+    if start == 0:
+      (self.out / "config.json").write_text(json.dumps(
+          dict(experiment=exp.to_dict(), layout=self.layout, parent=parent), indent=2, sort_keys=True))
+    mngr = _manager(self.out, exp)
+    total_runs = len(self.runs)
+    bar = tqdm(total=exp.steps, initial=start, unit="step", disable=self.quiet, file=sys.stderr,
+               desc=f"{exp.name} ({total_runs} runs, {len(self.cohorts)} cohorts)", dynamic_ncols=True)
+    t_start, step = time.perf_counter(), start
+    per_cohort = [0.0] * len(self.cohorts)
+    try:
+      while step < exp.steps:
+        for i, c in enumerate(self.cohorts):
+          t0 = time.perf_counter()
+          states[i], streams = c.chunk(states[i], None if inject is None else inject[i])
+          jax.block_until_ready(states[i].t)
+          per_cohort[i] += time.perf_counter() - t0
+          if streams is not None:
+            self._keep_streams(i, streams)
+        step += exp.chunk
+        done = step - start
+        elapsed = time.perf_counter() - t_start
+        bar.set_postfix_str(f"{done * total_runs / elapsed:,.0f} run-steps/s | " + " ".join(
+            f"{c.label}:{done * c.size / max(t, 1e-9):,.0f}/s" for c, t in zip(self.cohorts, per_cohort)))
+        bar.update(exp.chunk)
+        if step % exp.checkpoint_every == 0 or step == exp.steps:
+          self.save(mngr, step, states)
+      mngr.wait_until_finished()
+    finally:
+      mngr.close()
+      bar.close()
+    self.timing = dict(wall_s=time.perf_counter() - t_start, steps=exp.steps - start,
+                       cohort_s=per_cohort)
+    return states
+
+  def _keep_streams(self, i, streams):
+    self._streams = getattr(self, "_streams", {})
+    sens, pos = (np.asarray(x) for x in streams)
+    prev = self._streams.get(i)
+    self._streams[i] = (sens, pos) if prev is None else (np.concatenate([prev[0], sens], 1),
+                                                        np.concatenate([prev[1], pos], 1))
+
+  # ------------------------------------------------------------ results
+  def write_results(self, states):
+    """summary.csv, cohort_<i>.npz, intrinsic_pi.png.
+
+    npz keys (r = runs of the cohort, C controllers, L = steps/log_every):
+      run_index (r,), seed (r,), log_step (L,), intrinsic_pi (r, L, C),
+      coverage_entropy (r, L), windowed_coverage (r, steps/coverage_window),
+      traj_head (r, n, 2), traj_tail (r, n, 2) [NaN where not reached],
+      recorded_pi, recorded_pi_mm (r, robots), coverage_counts (r, G*G),
+      alpha (r, C, S, A), p (r, C, S), delta (r, C, S, A, S), n (r, C), n_sa (r, C, S, A),
+      failed_at (r,); with metrics.streams: sensors (r, steps, 2 robots), centre_pos (r, steps, 2).
+    """
+    exp = self.exp
+    rows = []
+    for i, (c, st) in enumerate(zip(self.cohorts, states)):
+      plug, mm = (np.array(x) for x in c.recorded_pi(st))
+      a = jax.tree.map(np.asarray, c.to_saveable(st))
+      failed = a["failed_at"] >= 0
+      plug[failed], mm[failed] = np.nan, np.nan
+      arrays = dict(
+          run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
+          log_step=np.arange(1, c.sizes["logs"] + 1) * exp.metrics.log_every,
+          intrinsic_pi=a["pi_log"], coverage_entropy=a["cov_log"], windowed_coverage=a["win_log"],
+          traj_head=a["traj_head"], traj_tail=a["traj_tail"], recorded_pi=plug, recorded_pi_mm=mm,
+          coverage_counts=a["cov_counts"], failed_at=a["failed_at"], **a["learner"])
+      streams = getattr(self, "_streams", {}).get(i)
+      if streams is not None:
+        arrays.update(sensors=streams[0], centre_pos=streams[1])
+      np.savez_compressed(self.out / f"cohort_{i}.npz", **arrays)
+      bound = math.log2(c.n_states)
+      for j, run in enumerate(c.runs):
+        pi = a["pi_log"][j]
+        win = a["win_log"][j]
+        rows.append(dict(
+            run=run.index, cohort=i, label=c.label, robots=run.robots, control=run.control, bins=run.bins,
+            seed=run.seed, **{f"physics.{k}": v for k, v in run.physics.items()},
+            status="failed" if failed[j] else "ok", failed_at=int(a["failed_at"][j]) if failed[j] else "",
+            intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed[j] else float("nan"),
+            intrinsic_pi_bound=bound,
+            recorded_pi=float(np.nanmean(plug[j])), recorded_pi_mm=float(np.nanmean(mm[j])),
+            coverage_entropy_final=float(a["cov_log"][j][-1]),
+            windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"),
+        ))
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with open(self.out / "summary.csv", "w", newline="") as f:
+      w = csv.DictWriter(f, fieldnames=keys)
+      w.writeheader()
+      w.writerows(sorted(rows, key=lambda r: r["run"]))
+    plot_intrinsic_pi(self.out / "intrinsic_pi.png", self.cohorts, states, exp)
+    n_failed = sum(r["status"] == "failed" for r in rows)
+    return rows, n_failed
+
+
+def _set_row(arr, j, value):
+  arr = np.array(arr, copy=True)
+  arr[j] = value
+  return arr
+
+
+def plot_intrinsic_pi(path, cohorts, states, exp):
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  n = len(cohorts)
+  fig, axes = plt.subplots(1, n, figsize=(4 * n, 3.2), squeeze=False, constrained_layout=True)
+  for ax, c, st in zip(axes[0], cohorts, states):
+    pi = np.asarray(st.pi_log)  # (runs, L, C)
+    x = (np.arange(pi.shape[1]) + 1) * exp.metrics.log_every * 0.1 / 60  # simulated minutes
+    for run in pi:
+      ax.plot(x, run, color="0.75", lw=0.5)
+    mean = np.nanmean(pi, axis=2)  # over controllers
+    ax.plot(x, np.nanmedian(mean, 0), color="k", lw=1.5, label="mean over controllers (median over seeds)")
+    if mean.shape[0] > 1:
+      ax.fill_between(x, np.nanpercentile(mean, 25, 0), np.nanpercentile(mean, 75, 0), color="k", alpha=0.2)
+    ax.axhline(math.log2(c.n_states), color="tab:red", ls="--", lw=0.8, label=f"bound log2 {c.n_states}")
+    ax.set_title(f"{c.label}: {c.size} runs")
+    ax.set_xlabel("simulated minutes")
+    ax.set_ylabel("intrinsic PI [bits]")
+  axes[0][0].legend(fontsize=7, loc="lower right")
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+# ------------------------------------------------------------------ entry points
+
+
+def run(exp: cfg.Experiment, out: pathlib.Path, from_: str | None = None, fresh_physics: bool = False,
+        quiet: bool = False, inject=None):
+  out = pathlib.Path(out)
+  if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
+    raise ResumeError(f"{out} already holds checkpoints: `pimax resume {out}` continues it, "
+                      f"or choose another --out")
+  parent = None
+  if from_:
+    pdir, pstep = _parse_from(from_)
+    if not (pdir / "config.json").is_file():
+      raise cfg.ConfigError(f"--from {from_!r}: {pdir}/config.json not found")
+  e = Experiment(exp, out, quiet=quiet)
+  if from_:
+    states, pstep = e.branch_states(pdir, pstep, fresh_physics)
+    parent = dict(dir=str(pdir), step=pstep, fresh_physics=fresh_physics)
+  else:
+    states = e.fresh_states()
+  states = e.run(states, 0, parent, inject=inject)
+  return e, states, e.write_results(states)
+
+
+def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False):
+  out = pathlib.Path(out)
+  if not (out / "config.json").is_file():
+    raise ResumeError(f"{out}: no config.json, not a results directory")
+  saved = json.loads((out / "config.json").read_text())
+  exp = cfg.from_dict(saved["experiment"])
+  if sets:
+    changed = cfg.from_dict(json.loads(json.dumps(saved["experiment"])))
+    for s in sets:
+      data = changed.to_dict()
+      cfg._deep_update(data, cfg.parse_set(s))
+      changed = cfg.from_dict(data)
+    diff = _diff(exp.to_dict(), changed.to_dict())
+    if diff:
+      raise ResumeError(f"refusing to resume {out} with a different config: " + "; ".join(diff))
+  e = Experiment(exp, out, quiet=quiet)
+  if e.layout != saved["layout"]:
+    raise ResumeError(f"refusing to resume {out}: checkpoint layout {saved['layout']} != this machine's "
+                      f"{e.layout}")
+  step, sv = e.load_checkpoint()
+  states = [c.from_saveable(s) for c, s in zip(e.cohorts, sv)]
+  if step < exp.steps:
+    states = e.run(states, step, saved.get("parent"))
+  return e, states, e.write_results(states)
