@@ -228,6 +228,9 @@ def validate(exp: Experiment) -> None:
     _positive_int(f"metrics.{key}", getattr(m, key), 0)
   if exp.chunk % m.log_every:
     raise ConfigError(f"metrics.log_every={m.log_every}: must divide chunk={exp.chunk}")
+  if m.coverage_window % m.log_every:
+    raise ConfigError(f"metrics.coverage_window={m.coverage_window}: must be a multiple of "
+                      f"metrics.log_every={m.log_every} (windows close at log points)")
   if m.record_bins > 255:
     raise ConfigError(f"metrics.record_bins={m.record_bins}: must be <= 255")
   if exp.sensor_noise < 0:

@@ -211,7 +211,6 @@ class Cohort:
     tail_start = steps - z["tail"] * m.traj_every
     rec_start = steps - z["record"]
     per_interval = exp.chunk // m.log_every
-    win_per_log = m.coverage_window // m.log_every if m.coverage_window >= m.log_every else 0
 
     def control_step(mm, inject_at, st: RunState):
       key, k_act, k_noise = jax.random.split(st.key, 3)
@@ -265,12 +264,12 @@ class Cohort:
       pi = jax.vmap(rule.intrinsic_pi)(st.learner)
       st = st.replace(pi_log=st.pi_log.at[li].set(jnp.where(ok, pi, jnp.nan)),
                       cov_log=st.cov_log.at[li].set(jnp.where(ok, M.entropy_of_counts(st.cov_counts), jnp.nan)))
-      if win_per_log:
-        end = (st.t % m.coverage_window) == 0
-        wi = jnp.clip(st.t // m.coverage_window - 1, 0, z["windows"] - 1)
-        h = M.entropy_of_counts(st.win_counts)
-        st = st.replace(win_log=st.win_log.at[wi].set(jnp.where(end & ok, h, st.win_log[wi])),
-                        win_counts=jnp.where(end, 0, st.win_counts))
+      # Windows close at log points (the config checks coverage_window % log_every == 0).
+      end = (st.t % m.coverage_window) == 0
+      wi = jnp.clip(st.t // m.coverage_window - 1, 0, z["windows"] - 1)
+      h = M.entropy_of_counts(st.win_counts)
+      st = st.replace(win_log=st.win_log.at[wi].set(jnp.where(end & ok, h, st.win_log[wi])),
+                      win_counts=jnp.where(end, 0, st.win_counts))
       return st, ys
 
     def chunk_one(mm, inject_at, st: RunState):

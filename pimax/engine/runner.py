@@ -212,7 +212,7 @@ class Experiment:
             status="failed" if failed[j] else "ok", failed_at=int(a["failed_at"][j]) if failed[j] else "",
             intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed[j] else float("nan"),
             intrinsic_pi_bound=bound,
-            recorded_pi=float(np.nanmean(plug[j])), recorded_pi_mm=float(np.nanmean(mm[j])),
+            recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
             coverage_entropy_final=float(a["cov_log"][j][-1]),
             windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"),
         ))
@@ -243,7 +243,7 @@ def plot_intrinsic_pi(path, cohorts, states, exp):
     x = (np.arange(pi.shape[1]) + 1) * exp.metrics.log_every * 0.1 / 60  # simulated minutes
     for run in pi:
       ax.plot(x, run, color="0.75", lw=0.5)
-    mean = np.nanmean(pi, axis=2)  # over controllers
+    mean = pi.mean(axis=2)  # over controllers (NaN after a run failed)
     ax.plot(x, np.nanmedian(mean, 0), color="k", lw=1.5, label="mean over controllers (median over seeds)")
     if mean.shape[0] > 1:
       ax.fill_between(x, np.nanpercentile(mean, 25, 0), np.nanpercentile(mean, 75, 0), color="k", alpha=0.2)
