@@ -31,19 +31,21 @@ def state_bytes(robots: int, control: str, bins: int, steps: int = 1_000_000) ->
 def bench(robots: int, control: str, bins: int, runs: int, chunk: int, chunks: int, impl: str) -> dict:
   exp = config.from_dict(dict(robots=[robots], control=[control], bins=[bins], seeds=runs,
                               steps=chunk * (chunks + 1), chunk=chunk, checkpoint_every=chunk * (chunks + 1),
-                              impl=impl, metrics=dict(log_every=min(1000, chunk), coverage_window=1000)))
+                              impl=impl, metrics=dict(log_every=min(1000, chunk), coverage_window=min(1000, chunk))))
   t0 = time.perf_counter()
   c = co.Cohort.build(exp, co.expand(exp))
   st = c.init_state()
   st, _ = c.chunk(st)
   jax.block_until_ready(st.t)
   first = time.perf_counter() - t0
+  print(f"  {robots}-robot x {runs} runs: build + first chunk {first:.1f} s", flush=True)
   times = []
   for _ in range(chunks):
     t0 = time.perf_counter()
     st, _ = c.chunk(st)
     jax.block_until_ready(st.t)
     times.append(time.perf_counter() - t0)
+    print(f"  chunk {times[-1]:.2f} s", flush=True)
   t = float(np.median(times))
   failed = int((np.asarray(st.failed_at) >= 0).sum())
   return dict(config=f"{robots}-{c.n_ctrl}", bins=bins, runs=runs, chunk=chunk, impl=impl,

@@ -41,6 +41,7 @@ def main(argv=None) -> int:
   res.add_argument("--quiet", action="store_true")
 
   args = parser.parse_args(argv)
+  _maybe_distributed()
   try:
     if args.cmd in ("run", "resume"):
       from pimax import config
@@ -63,7 +64,20 @@ def main(argv=None) -> int:
   return 0
 
 
+def _maybe_distributed():
+  """Multi-host: PIMAX_DISTRIBUTED=1 calls jax.distributed.initialize(), which reads the
+  coordinator address, process count and id from the environment (JAX_COORDINATOR_ADDRESS,
+  JAX_NUM_PROCESSES, JAX_PROCESS_ID) or the cluster (SLURM, Open MPI, TPU)."""
+  import os
+  if os.environ.get("PIMAX_DISTRIBUTED", "0") == "1":
+    import jax
+    jax.distributed.initialize()
+
+
 def _report(e, rows, n_failed):
+  import jax
+  if jax.process_index() != 0:
+    return
   import numpy as np
   print(f"\n{e.exp.name}: {len(rows)} runs in {e.timing['wall_s']:.1f} s -> {e.out}")
   print(f"{'config':<10}{'runs':>5}{'intrinsic PI':>16}{'bound':>7}{'recorded PI (MM)':>18}{'win. coverage':>15}")

@@ -231,6 +231,8 @@ def validate(exp: Experiment) -> None:
   if m.coverage_window % m.log_every:
     raise ConfigError(f"metrics.coverage_window={m.coverage_window}: must be a multiple of "
                       f"metrics.log_every={m.log_every} (windows close at log points)")
+  if m.coverage_window > exp.steps:
+    raise ConfigError(f"metrics.coverage_window={m.coverage_window}: must be <= steps={exp.steps}")
   if m.record_bins > 255:
     raise ConfigError(f"metrics.record_bins={m.record_bins}: must be <= 255")
   if exp.sensor_noise < 0:

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
 from mujoco import mjx
 
 from pimax import rule, schedules
@@ -67,6 +68,14 @@ def group(runs: list[RunSpec]) -> dict[tuple, list[RunSpec]]:
   return cohorts
 
 
+def make_mesh():
+  """A 1-D mesh over every device (all hosts) along the run axis.
+
+  Auto axis types: MJX's internal scatters fail under explicit sharding.
+  """
+  return jax.make_mesh((jax.device_count(),), ("runs",), axis_types=(AxisType.Auto,))
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RunState:
@@ -107,28 +116,39 @@ class Cohort:
   n_states: int
   sizes: dict
   _chunk: Any = None
-  _streams: Any = None
+  mesh: Any = None
+  padded: int = 0  # runs including padding (a multiple of the device count)
+  seeds: Any = None
+  run_sharding: Any = None
+  model_specs: Any = None
 
   # --------------------------------------------------------------- building
   @classmethod
-  def build(cls, exp: Experiment, runs: list[RunSpec]) -> "Cohort":
+  def build(cls, exp: Experiment, runs: list[RunSpec], mesh=None) -> "Cohort":
+    """The cohort's program. Runs are padded (with copies of the last run) to a multiple of the
+    device count; padding is computed, never reported."""
+    mesh = mesh or make_mesh()
     r, control, b = runs[0].cohort_key
-    points = [run.physics for run in runs]
-    params = [params_of(p) for p in points]
+    n_pad = -len(runs) % mesh.size
+    padded = list(runs) + [runs[-1]] * n_pad
+    params = [params_of(run.physics) for run in padded]
     uniq: dict = {}
     for p in params:
-      uniq.setdefault(p, chain.build(r, p))
-    models = [world_step.put_model(uniq[p], impl=exp.impl) for p in params]
-    leaves0, treedef = jax.tree.flatten(models[0])
-    per_run = [jax.tree.leaves(m) for m in models]
+      uniq.setdefault(p, len(uniq))
+    point = np.asarray([uniq[p] for p in params])  # each run's physics point
+    mj_models = [chain.build(r, p) for p in uniq]
+    # One MJX model per distinct physics point; leaves that differ between points are
+    # stacked per run (gathered by point), the others shared.
+    leaves_u = [jax.tree.flatten(world_step.put_model(m, impl=exp.impl)) for m in mj_models]
+    treedef = leaves_u[0][1]
     batched, axes = [], []
-    for i, leaf in enumerate(leaves0):
-      vals = [np.asarray(pr[i]) for pr in per_run]
+    for i, leaf in enumerate(leaves_u[0][0]):
+      vals = [np.asarray(lu[0][i]) for lu in leaves_u]
       if all(np.array_equal(vals[0], v) for v in vals[1:]):
         batched.append(leaf)
         axes.append(None)
       else:
-        batched.append(jnp.stack([jnp.asarray(v) for v in vals]))
+        batched.append(jnp.asarray(np.stack(vals)[point]))
         axes.append(0)
     model = jax.tree.unflatten(treedef, batched)
     model_axes = jax.tree.unflatten(treedef, axes)
@@ -143,8 +163,14 @@ class Cohort:
         tail=-(-min(m.traj_tail, exp.steps) // m.traj_every),
         record=min(m.record_window, exp.steps),
     )
-    self = cls(exp, runs, r, control, b, model, model_axes, model0, params[0], list(uniq.values()), n_ctrl,
-               n_states, sizes)
+    self = cls(exp, list(runs), r, control, b, model, model_axes, model0, params[0], mj_models,
+               n_ctrl, n_states, sizes)
+    self.mesh, self.padded = mesh, len(padded)
+    self.seeds = np.asarray([run.seed for run in padded], np.uint32)
+    self.run_sharding = NamedSharding(mesh, P("runs"))
+    self.model = jax.tree.unflatten(treedef, [
+        jax.device_put(x, self.run_sharding if a == 0 else NamedSharding(mesh, P())) for x, a in zip(batched, axes)])
+    self.model_specs = jax.tree.unflatten(treedef, [P("runs") if a == 0 else P() for a in axes])
     self._make_program()
     return self
 
@@ -160,9 +186,8 @@ class Cohort:
   def init_state(self) -> RunState:
     """The starting state of every run (batched)."""
     d0 = mjx.make_data(self.model0)
-    seeds = jnp.asarray([run.seed for run in self.runs], jnp.uint32)
-    return jax.jit(jax.vmap(lambda m, seed: self._init_one(m, d0, seed), in_axes=(self.model_axes, 0)))(
-        self.model, seeds)
+    fn = jax.vmap(lambda m, seed: self._init_one(m, d0, seed), in_axes=(self.model_axes, 0))
+    return jax.jit(fn, out_shardings=self.run_sharding)(self.model, jnp.asarray(self.seeds))
 
   def _init_one(self, mm, d0, seed) -> RunState:
     data = mjx.forward(mm, d0)
@@ -279,30 +304,40 @@ class Cohort:
     batched = jax.vmap(chunk_one, in_axes=(self.model_axes, 0, 0))
     self.traces = 0
 
-    def chunk_all(model, inject, state):
-      self.traces += 1  # counts compilations: a second chunk must not retrace
+    def local(model, inject, state):
       st, ys = batched(model, inject, state)
       return st, (ys if m.streams else None)
+
+    # Each device steps its own runs: no communication. check_vma off around MJX.
+    sharded = jax.shard_map(local, mesh=self.mesh, in_specs=(self.model_specs, P("runs"), P("runs")),
+                            out_specs=P("runs"), check_vma=False)
+
+    def chunk_all(model, inject, state):
+      self.traces += 1  # counts compilations: a second chunk must not retrace
+      return sharded(model, inject, state)
 
     self._chunk = jax.jit(chunk_all, donate_argnums=(2,))
 
   def chunk(self, state: RunState, inject=None):
     """Advances every run by exp.chunk control steps. Returns (state, streams or None)."""
-    if inject is None:
-      inject = jnp.full((self.size,), -1, jnp.int32)
-    return self._chunk(self.model, inject, state)
+    full = np.full((self.padded,), -1, np.int32)
+    if inject is not None:
+      full[:self.size] = inject
+    return self._chunk(self.model, jax.device_put(full, self.run_sharding), state)
 
   # ------------------------------------------------------------ finishing
   def recorded_pi(self, state: RunState):
     """(plug-in, Miller–Madow) recorded-data PI, each (runs, robots)."""
-    f = jax.jit(lambda rec: jax.lax.map(lambda r: M.recorded_pi(r, self.exp.metrics.record_bins), rec))
+    per = lambda rec: jax.lax.map(lambda r: M.recorded_pi(r, self.exp.metrics.record_bins), rec)
+    f = jax.jit(jax.shard_map(per, mesh=self.mesh, in_specs=P("runs"), out_specs=P("runs"), check_vma=False))
     return f(state.record)
 
   # -------------------------------------------------- checkpointable arrays
   def to_saveable(self, state: RunState) -> dict:
     """The state as a dict of plain arrays (MJX data as its integration state, keys as data)."""
     mm0 = self.model0
-    phys = jax.vmap(lambda d: mjx.get_state(mm0, d, STATE_SPEC))(state.data)
+    phys = jax.jit(jax.vmap(lambda d: mjx.get_state(mm0, d, STATE_SPEC)),
+                   out_shardings=self.run_sharding)(state.data)
     out = {f.name: getattr(state, f.name) for f in dataclasses.fields(RunState)
            if f.name not in ("data", "learner", "key")}
     out["physics"] = phys
@@ -313,7 +348,14 @@ class Cohort:
   def from_saveable(self, saved: dict) -> RunState:
     mm0 = self.model0
     d0 = mjx.make_data(mm0)
-    data = jax.vmap(lambda s: mjx.set_state(mm0, d0, s, STATE_SPEC))(jnp.asarray(saved["physics"]))
-    kw = {k: jnp.asarray(v) for k, v in saved.items() if k not in ("physics", "key", "learner")}
-    return RunState(data=data, learner=rule.LearnerState(**{k: jnp.asarray(v) for k, v in saved["learner"].items()}),
-                    key=jax.random.wrap_key_data(jnp.asarray(saved["key"])), **kw)
+    put = lambda x: jax.device_put(x, self.run_sharding)
+    data = jax.jit(jax.vmap(lambda s: mjx.set_state(mm0, d0, s, STATE_SPEC)),
+                   out_shardings=self.run_sharding)(put(saved["physics"]))
+    kw = {k: put(v) for k, v in saved.items() if k not in ("physics", "key", "learner")}
+    return RunState(data=data, learner=rule.LearnerState(**{k: put(v) for k, v in saved["learner"].items()}),
+                    key=jax.random.wrap_key_data(put(saved["key"])), **kw)
+
+  def abstract_saveable(self) -> dict:
+    """Shapes, dtypes and shardings of `to_saveable`'s output (a restore template)."""
+    shapes = jax.eval_shape(lambda: self.to_saveable(self.init_state()))
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.run_sharding), shapes)

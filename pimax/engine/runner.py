@@ -35,8 +35,22 @@ class ResumeError(ValueError):
 
 
 def layout(cohorts: list[co.Cohort]) -> dict:
+  """What bitwise reproducibility depends on: backend, devices, processes, runs per cohort."""
   return dict(backend=jax.default_backend(), device_count=jax.device_count(),
-              cohorts=[dict(label=c.label, runs=c.size) for c in cohorts])
+              process_count=jax.process_count(),
+              cohorts=[dict(label=c.label, runs=c.size, padded=c.padded) for c in cohorts])
+
+
+def host(tree, n: int | None = None):
+  """Global (possibly sharded, possibly multi-host) arrays as NumPy, the first n runs only."""
+  if jax.process_count() > 1:
+    from jax.experimental import multihost_utils
+    tree = multihost_utils.process_allgather(tree, tiled=True)
+  return jax.tree.map(lambda x: np.asarray(x)[:n] if n is not None else np.asarray(x), tree)
+
+
+def is_writer() -> bool:
+  return jax.process_index() == 0
 
 
 def _manager(out: pathlib.Path, exp: cfg.Experiment) -> ocp.CheckpointManager:
@@ -72,7 +86,8 @@ class Experiment:
     self.exp, self.out, self.quiet = exp, pathlib.Path(out), quiet
     self.timing = dict(wall_s=0.0, steps=0, cohort_s=[])
     self.runs = co.expand(exp)
-    self.cohorts = [co.Cohort.build(exp, runs) for runs in co.group(self.runs).values()]
+    self.mesh = co.make_mesh()
+    self.cohorts = [co.Cohort.build(exp, runs, self.mesh) for runs in co.group(self.runs).values()]
     self.layout = layout(self.cohorts)
 
   # ------------------------------------------------------------ starting
@@ -87,13 +102,14 @@ class Experiment:
     pstep, saved = parent.load_checkpoint(step)
     by_key = {}
     single_point = len(pexp.physics_points()) == 1
+    saved = [host(sv) for sv in saved]
     for c, sv in zip(parent.cohorts, saved):
       for j, run in enumerate(c.runs):
         key = run.match_key()[:4] if single_point else run.match_key()
         by_key[key] = (c, sv, j)
     states = []
     for c in self.cohorts:
-      init = jax.tree.map(np.asarray, c.to_saveable(c.init_state()))
+      init = host(c.to_saveable(c.init_state()))
       for j, run in enumerate(c.runs):
         key = run.match_key()[:4] if single_point else run.match_key()
         if key not in by_key:
@@ -109,8 +125,7 @@ class Experiment:
 
   # ---------------------------------------------------------- checkpoints
   def save(self, mngr, step: int, states):
-    items = {f"cohort_{i}": jax.tree.map(np.asarray, c.to_saveable(s))
-             for i, (c, s) in enumerate(zip(self.cohorts, states))}
+    items = {f"cohort_{i}": c.to_saveable(s) for i, (c, s) in enumerate(zip(self.cohorts, states))}
     mngr.save(step, args=ocp.args.StandardSave(items))
 
   def load_checkpoint(self, step: int | None = None):
@@ -122,8 +137,7 @@ class Experiment:
       step = max(steps)
     elif step not in steps:
       raise ResumeError(f"{self.out}: no checkpoint at step {step}; have {sorted(steps)}")
-    template = {f"cohort_{i}": jax.tree.map(np.asarray, c.to_saveable(c.init_state()))
-                for i, c in enumerate(self.cohorts)}
+    template = {f"cohort_{i}": c.abstract_saveable() for i, c in enumerate(self.cohorts)}
     restored = mngr.restore(step, args=ocp.args.StandardRestore(template))
     mngr.close()
     return step, [restored[f"cohort_{i}"] for i in range(len(self.cohorts))]
@@ -132,12 +146,12 @@ class Experiment:
   def run(self, states, start: int = 0, parent: dict | None = None, inject=None) -> list:
     exp = self.exp
     self.out.mkdir(parents=True, exist_ok=True)
-    if start == 0:
+    if start == 0 and is_writer():
       (self.out / "config.json").write_text(json.dumps(
           dict(experiment=exp.to_dict(), layout=self.layout, parent=parent), indent=2, sort_keys=True))
     mngr = _manager(self.out, exp)
     total_runs = len(self.runs)
-    bar = tqdm(total=exp.steps, initial=start, unit="step", disable=self.quiet, file=sys.stderr,
+    bar = tqdm(total=exp.steps, initial=start, unit="step", disable=self.quiet or not is_writer(), file=sys.stderr,
                desc=f"{exp.name} ({total_runs} runs, {len(self.cohorts)} cohorts)", dynamic_ncols=True)
     t_start, step = time.perf_counter(), start
     per_cohort = [0.0] * len(self.cohorts)
@@ -168,7 +182,7 @@ class Experiment:
 
   def _keep_streams(self, i, streams):
     self._streams = getattr(self, "_streams", {})
-    sens, pos = (np.asarray(x) for x in streams)
+    sens, pos = host(streams, self.cohorts[i].size)
     prev = self._streams.get(i)
     self._streams[i] = (sens, pos) if prev is None else (np.concatenate([prev[0], sens], 1),
                                                         np.concatenate([prev[1], pos], 1))
@@ -186,10 +200,11 @@ class Experiment:
       failed_at (r,); with metrics.streams: sensors (r, steps, 2 robots), centre_pos (r, steps, 2).
     """
     exp = self.exp
-    rows = []
+    rows, pi_logs = [], []
     for i, (c, st) in enumerate(zip(self.cohorts, states)):
-      plug, mm = (np.array(x) for x in c.recorded_pi(st))
-      a = jax.tree.map(np.asarray, c.to_saveable(st))
+      plug, mm = (np.array(x) for x in host(c.recorded_pi(st), c.size))
+      a = host(c.to_saveable(st), c.size)
+      pi_logs.append(a["pi_log"])
       failed = a["failed_at"] >= 0
       plug[failed], mm[failed] = np.nan, np.nan
       arrays = dict(
@@ -201,7 +216,8 @@ class Experiment:
       streams = getattr(self, "_streams", {}).get(i)
       if streams is not None:
         arrays.update(sensors=streams[0], centre_pos=streams[1])
-      np.savez_compressed(self.out / f"cohort_{i}.npz", **arrays)
+      if is_writer():
+        np.savez_compressed(self.out / f"cohort_{i}.npz", **arrays)
       bound = math.log2(c.n_states)
       for j, run in enumerate(c.runs):
         pi = a["pi_log"][j]
@@ -216,13 +232,15 @@ class Experiment:
             coverage_entropy_final=float(a["cov_log"][j][-1]),
             windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"),
         ))
+    n_failed = sum(r["status"] == "failed" for r in rows)
+    if not is_writer():
+      return rows, n_failed
     keys = list(dict.fromkeys(k for r in rows for k in r))
     with open(self.out / "summary.csv", "w", newline="") as f:
       w = csv.DictWriter(f, fieldnames=keys)
       w.writeheader()
       w.writerows(sorted(rows, key=lambda r: r["run"]))
-    plot_intrinsic_pi(self.out / "intrinsic_pi.png", self.cohorts, states, exp)
-    n_failed = sum(r["status"] == "failed" for r in rows)
+    plot_intrinsic_pi(self.out / "intrinsic_pi.png", self.cohorts, pi_logs, exp)
     return rows, n_failed
 
 
@@ -232,14 +250,13 @@ def _set_row(arr, j, value):
   return arr
 
 
-def plot_intrinsic_pi(path, cohorts, states, exp):
+def plot_intrinsic_pi(path, cohorts, pi_logs, exp):
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   n = len(cohorts)
   fig, axes = plt.subplots(1, n, figsize=(4 * n, 3.2), squeeze=False, constrained_layout=True)
-  for ax, c, st in zip(axes[0], cohorts, states):
-    pi = np.asarray(st.pi_log)  # (runs, L, C)
+  for ax, c, pi in zip(axes[0], cohorts, pi_logs):  # pi: (runs, L, C)
     x = (np.arange(pi.shape[1]) + 1) * exp.metrics.log_every * 0.1 / 60  # simulated minutes
     for run in pi:
       ax.plot(x, run, color="0.75", lw=0.5)

@@ -1,0 +1,124 @@
+"""Runs sharded over 4 (fake CPU) devices: padding, agreement with 1 device, resume, layouts.
+
+Each case runs pimax in a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=N,
+since the device count is fixed when JAX starts.
+"""
+
+import csv
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+MIXED = """
+name = "mixed"
+robots = [1]
+control = ["split", "combined"]
+bins = [2]
+seeds = 3
+steps = 1000
+chunk = 250
+checkpoint_every = 250
+[metrics]
+log_every = 250
+record_window = 1000
+coverage_window = 250
+traj_head = 250
+traj_tail = 250
+"""
+
+
+def _pimax(devices, *args):
+  env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+  proc = subprocess.run([sys.executable, "-m", "pimax.cli", *args, "--quiet"], capture_output=True,
+                        text=True, cwd=ROOT, env=env, timeout=900)
+  return proc
+
+
+def _rows(out):
+  with open(out / "summary.csv") as f:
+    return list(csv.DictReader(f))
+
+
+def _npz(path):
+  with np.load(path) as z:
+    return {k: z[k] for k in z.files}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+  base = tmp_path_factory.mktemp("shard")
+  cfg = base / "mixed.toml"
+  cfg.write_text(MIXED)
+  out = {}
+  for n in (4, 1):
+    out[n] = base / f"d{n}"
+    proc = _pimax(n, "run", str(cfg), "--out", str(out[n]))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+  return base, out
+
+
+def test_sharded_grid_has_one_row_per_run_and_no_padding(runs):
+  base, out = runs
+  rows = _rows(out[4])
+  assert len(rows) == 6 and sorted(int(r["run"]) for r in rows) == list(range(6))
+  assert all(r["status"] == "ok" for r in rows)
+  layout = json.loads((out[4] / "config.json").read_text())["layout"]
+  assert layout["device_count"] == 4
+  assert [c["runs"] for c in layout["cohorts"]] == [3, 3] and [c["padded"] for c in layout["cohorts"]] == [4, 4]
+  for i in range(2):
+    z = _npz(out[4] / f"cohort_{i}.npz")
+    assert z["seed"].tolist() == [0, 1, 2]
+    assert all(v.shape[0] == 3 for k, v in z.items() if k != "log_step")
+
+
+def test_four_devices_agree_with_one(runs):
+  """Tolerance: 1e-5 absolute on every summary metric and time series.
+
+  Each device computes its runs with the same per-run program, so the values
+  agree to float32 rounding here (on CPU we saw them equal); we do not promise
+  bitwise equality across layouts: a different per-device batch may vectorise
+  reductions differently, and long chaotic runs then drift apart.
+  """
+  base, out = runs
+  r4, r1 = _rows(out[4]), _rows(out[1])
+  for a, b in zip(r4, r1):
+    for k in ("intrinsic_pi_final", "recorded_pi", "recorded_pi_mm", "coverage_entropy_final",
+              "windowed_coverage_mean"):
+      assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k
+  for i in range(2):
+    z4, z1 = _npz(out[4] / f"cohort_{i}.npz"), _npz(out[1] / f"cohort_{i}.npz")
+    for k in ("intrinsic_pi", "coverage_entropy", "alpha", "traj_head"):
+      np.testing.assert_allclose(z4[k], z1[k], atol=1e-5, err_msg=k)
+
+
+def test_resume_on_four_devices_is_bit_exact(runs):
+  base, out = runs
+  part = base / "part"
+  shutil.copytree(out[4], part)
+  for f in ("summary.csv", "cohort_0.npz", "cohort_1.npz", "intrinsic_pi.png"):
+    (part / f).unlink()
+  for step in ("750", "1000"):
+    shutil.rmtree(part / "checkpoints" / step)
+  proc = _pimax(4, "resume", str(part))
+  assert proc.returncode == 0, proc.stdout + proc.stderr
+  assert (part / "summary.csv").read_text() == (out[4] / "summary.csv").read_text()
+  for i in range(2):
+    a, b = _npz(part / f"cohort_{i}.npz"), _npz(out[4] / f"cohort_{i}.npz")
+    for k in a:
+      np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_resume_on_two_devices_is_refused(runs):
+  base, out = runs
+  proc = _pimax(2, "resume", str(out[4]))
+  assert proc.returncode == 2
+  assert "refusing to resume" in proc.stderr and "'device_count': 4" in proc.stderr
+  assert "'device_count': 2" in proc.stderr
