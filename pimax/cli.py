@@ -40,13 +40,32 @@ def main(argv=None) -> int:
                    help="only to check: a resume with a changed config is refused")
   res.add_argument("--quiet", action="store_true")
 
+  ana = sub.add_parser("analyze", help="freeze the learned controllers of DIR and record a run of them")
+  ana.add_argument("dir", type=pathlib.Path)
+  ana.add_argument("--steps", type=int, default=36_000)
+  ana.add_argument("--quiet", action="store_true")
+
+  rep = sub.add_parser("report", help="figures, table and tested findings of DIR")
+  rep.add_argument("dir", type=pathlib.Path)
+  rep.add_argument("--incremental", type=pathlib.Path, default=None,
+                   help="results of configs/incremental.toml, for finding 4")
+
   args = parser.parse_args(argv)
   _maybe_distributed()
   try:
-    if args.cmd in ("run", "resume"):
+    if args.cmd == "report":
+      from pimax.report import report
+      out = report.report(args.dir, args.incremental)
+      for f in out["findings"]:
+        print(f"{'HELD    ' if f['held'] else 'NOT HELD'}  {f['finding']}  (statistic {f['statistic']:.4g}, "
+              f"p {f['p_value']:.3g})")
+      print(f"wrote {args.dir}/report.md, findings.json, figures/ ({len(out['figures'])} figures)")
+    elif args.cmd in ("run", "resume", "analyze"):
       from pimax import config
       from pimax.engine import runner
-      if args.cmd == "run":
+      if args.cmd == "analyze":
+        e, states, (rows, n_failed) = runner.analyze(args.dir, args.steps, quiet=args.quiet)
+      elif args.cmd == "run":
         exp = config.load(args.config, args.set)
         out = args.out or pathlib.Path("results") / exp.name
         e, states, (rows, n_failed) = runner.run(exp, out, args.from_, args.fresh_physics, quiet=args.quiet)

@@ -50,6 +50,15 @@ class Metrics:
 
 
 @dataclasses.dataclass
+class Init:
+  """Where runs start. Empty `parent`: afresh. Else a results directory[@step] (as --from)."""
+
+  parent: str = ""
+  combine_split: bool = False  # seed combined controllers from the parent's split ones (SPEC §2)
+  fresh_physics: bool = False  # copy only the learners (and keys), start the physics afresh
+
+
+@dataclasses.dataclass
 class Experiment:
   name: str = "default"
   robots: list = dataclasses.field(default_factory=lambda: [1])
@@ -64,6 +73,7 @@ class Experiment:
   impl: str = "jax"  # MJX implementation: "jax" (any device) or "warp" (CUDA)
   learning: Learning = dataclasses.field(default_factory=Learning)
   metrics: Metrics = dataclasses.field(default_factory=Metrics)
+  init: Init = dataclasses.field(default_factory=Init)
   physics: dict = dataclasses.field(default_factory=dict)  # ChainParams overrides; lists sweep
 
   # ------------------------------------------------------------------ derived
@@ -239,6 +249,11 @@ def validate(exp: Experiment) -> None:
     raise ConfigError(f"sensor_noise={exp.sensor_noise}: must be >= 0")
   if exp.impl not in IMPL:
     raise ConfigError(f"impl={exp.impl!r}: allowed are {', '.join(map(repr, IMPL))}")
+  if exp.init.combine_split and exp.control != ["combined"]:
+    raise ConfigError(f"init.combine_split=true with control={exp.control!r}: allowed only with "
+                      f"control=['combined'] (the seeded controllers are combined)")
+  if exp.init.combine_split and not exp.init.parent:
+    raise ConfigError("init.combine_split=true needs init.parent (a results directory of split runs)")
   lr = exp.learning
   if lr.schedule not in schedules.NAMES:
     raise ConfigError(f"learning.schedule={lr.schedule!r}: allowed are {', '.join(schedules.NAMES)}")

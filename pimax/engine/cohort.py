@@ -280,7 +280,7 @@ class Cohort:
           traj_tail=put(st.traj_tail, tail_i, pos, in_tail),
           record=put(st.record, rec_i, rec_row, in_rec),
       )
-      return new, (sensors, pos)
+      return new, (sensors, pos, a)
 
     def interval(mm, inject_at, st: RunState):
       st, ys = jax.lax.scan(lambda c, _: control_step(mm, inject_at, c), st, None, length=m.log_every)

@@ -21,12 +21,14 @@ import shutil
 import sys
 import time
 
+import dataclasses
+
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
 from tqdm import tqdm
 
-from pimax import config as cfg
+from pimax import config as cfg, maps, rule
 from pimax.engine import cohort as co
 
 
@@ -94,33 +96,58 @@ class Experiment:
   def fresh_states(self):
     return [c.init_state() for c in self.cohorts]
 
-  def branch_states(self, parent_dir: pathlib.Path, step: int | None, fresh_physics: bool = False):
-    """Initial states copied from the matching runs of a parent experiment's checkpoint."""
+  def branch_states(self, parent_dir: pathlib.Path, step: int | None, fresh_physics: bool = False,
+                    combine_split: bool = False):
+    """Initial states copied from the matching runs of a parent experiment's checkpoint.
+
+    With ``combine_split`` each combined controller of robot i is the product of the parent's
+    split controllers of that robot's wheels (`maps.combined_from_split`); the seeded policies
+    and their intrinsic PI are written to seed.npz for the summary.
+    """
     parent_cfg = json.loads((parent_dir / "config.json").read_text())
     pexp = cfg.from_dict(parent_cfg["experiment"])
     parent = Experiment(pexp, parent_dir, quiet=True)
     pstep, saved = parent.load_checkpoint(step)
-    by_key = {}
-    single_point = len(pexp.physics_points()) == 1
     saved = [host(sv) for sv in saved]
+    single_point = len(pexp.physics_points()) == 1
+    key_of = lambda run, control: ((run.robots, control, run.bins, run.seed) if single_point
+                                   else (run.robots, control, run.bins, run.seed, run.match_key()[4]))
+    by_key = {}
     for c, sv in zip(parent.cohorts, saved):
       for j, run in enumerate(c.runs):
-        key = run.match_key()[:4] if single_point else run.match_key()
-        by_key[key] = (c, sv, j)
-    states = []
-    for c in self.cohorts:
+        by_key[key_of(run, run.control)] = (sv, j)
+    states, seeded = [], {}
+    combine = jax.jit(jax.vmap(maps.combined_from_split))
+    for i, c in enumerate(self.cohorts):
       init = host(c.to_saveable(c.init_state()))
       for j, run in enumerate(c.runs):
-        key = run.match_key()[:4] if single_point else run.match_key()
+        key = key_of(run, "split" if combine_split else run.control)
         if key not in by_key:
           raise cfg.ConfigError(
               f"--from {parent_dir}: run robots={run.robots} control={run.control!r} bins={run.bins} "
-              f"seed={run.seed} physics={run.physics} has no match in the parent")
-        _, sv, pj = by_key[key]
-        init["learner"] = {k: _set_row(init["learner"][k], j, sv["learner"][k][pj]) for k in init["learner"]}
-        for k in ("s", "key") + (() if fresh_physics else ("physics",)):
+              f"seed={run.seed} physics={run.physics} has no match"
+              f"{' among its split runs' if combine_split else ''} in the parent")
+        sv, pj = by_key[key]
+        learner = {k: v[pj] for k, v in sv["learner"].items()}
+        s = sv["s"][pj]
+        if combine_split:
+          split = rule.LearnerState(**learner)
+          pick = lambda sl: jax.tree.map(lambda x: x[sl], split)
+          learner = {k: np.asarray(v) for k, v in
+                     dataclasses.asdict(combine(pick(slice(0, None, 2)), pick(slice(1, None, 2)))).items()}
+          s = s[0::2] + run.bins * s[1::2]
+        init["learner"] = {k: _set_row(init["learner"][k], j, learner[k]) for k in init["learner"]}
+        init["s"] = _set_row(init["s"], j, s)
+        for k in ("key",) + (() if fresh_physics else ("physics",)):
           init[k] = _set_row(init[k], j, sv[k][pj])
       states.append(c.from_saveable(init))
+      if combine_split:
+        pi = jax.vmap(jax.vmap(rule.intrinsic_pi))(states[-1].learner)
+        seeded[f"alpha_{i}"] = init["learner"]["alpha"][:c.size]
+        seeded[f"intrinsic_pi_{i}"] = host(pi, c.size)
+    if seeded and is_writer():
+      self.out.mkdir(parents=True, exist_ok=True)
+      np.savez_compressed(self.out / "seed.npz", **seeded)
     return states, pstep
 
   # ---------------------------------------------------------- checkpoints
@@ -182,10 +209,9 @@ class Experiment:
 
   def _keep_streams(self, i, streams):
     self._streams = getattr(self, "_streams", {})
-    sens, pos = host(streams, self.cohorts[i].size)
+    new = host(streams, self.cohorts[i].size)  # (sensors, centre position, actions)
     prev = self._streams.get(i)
-    self._streams[i] = (sens, pos) if prev is None else (np.concatenate([prev[0], sens], 1),
-                                                        np.concatenate([prev[1], pos], 1))
+    self._streams[i] = new if prev is None else tuple(np.concatenate([p, x], 1) for p, x in zip(prev, new))
 
   # ------------------------------------------------------------ results
   def write_results(self, states):
@@ -201,6 +227,8 @@ class Experiment:
     """
     exp = self.exp
     rows, pi_logs = [], []
+    seed_file = self.out / "seed.npz"
+    seeded = dict(np.load(seed_file)) if seed_file.is_file() else {}
     for i, (c, st) in enumerate(zip(self.cohorts, states)):
       plug, mm = (np.array(x) for x in host(c.recorded_pi(st), c.size))
       a = host(c.to_saveable(st), c.size)
@@ -215,7 +243,7 @@ class Experiment:
           coverage_counts=a["cov_counts"], failed_at=a["failed_at"], **a["learner"])
       streams = getattr(self, "_streams", {}).get(i)
       if streams is not None:
-        arrays.update(sensors=streams[0], centre_pos=streams[1])
+        arrays.update(sensors=streams[0], centre_pos=streams[1], actions=streams[2])
       if is_writer():
         np.savez_compressed(self.out / f"cohort_{i}.npz", **arrays)
       bound = math.log2(c.n_states)
@@ -232,6 +260,10 @@ class Experiment:
             coverage_entropy_final=float(a["cov_log"][j][-1]),
             windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"),
         ))
+        if f"alpha_{i}" in seeded:  # combined-from-split: how far the policy moved, PI before
+          rows[-1]["l2_from_seed"] = float(np.mean(np.linalg.norm(
+              (a["learner"]["alpha"][j] - seeded[f"alpha_{i}"][j]).reshape(c.n_ctrl, -1), axis=1)))
+          rows[-1]["intrinsic_pi_seed"] = float(np.mean(seeded[f"intrinsic_pi_{i}"][j]))
     n_failed = sum(r["status"] == "failed" for r in rows)
     if not is_writer():
       return rows, n_failed
@@ -278,19 +310,23 @@ def plot_intrinsic_pi(path, cohorts, pi_logs, exp):
 
 def run(exp: cfg.Experiment, out: pathlib.Path, from_: str | None = None, fresh_physics: bool = False,
         quiet: bool = False, inject=None):
+  """Runs an experiment into ``out``. ``from_``/``fresh_physics`` (the CLI's --from, --fresh-physics)
+  override ``exp.init``."""
   out = pathlib.Path(out)
   if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
     raise ResumeError(f"{out} already holds checkpoints: `pimax resume {out}` continues it, "
                       f"or choose another --out")
+  if from_:
+    exp.init.parent, exp.init.fresh_physics = from_, fresh_physics or exp.init.fresh_physics
   parent = None
-  if from_:
-    pdir, pstep = _parse_from(from_)
+  if exp.init.parent:
+    pdir, pstep = _parse_from(exp.init.parent)
     if not (pdir / "config.json").is_file():
-      raise cfg.ConfigError(f"--from {from_!r}: {pdir}/config.json not found")
+      raise cfg.ConfigError(f"init.parent={exp.init.parent!r}: {pdir}/config.json not found")
   e = Experiment(exp, out, quiet=quiet)
-  if from_:
-    states, pstep = e.branch_states(pdir, pstep, fresh_physics)
-    parent = dict(dir=str(pdir), step=pstep, fresh_physics=fresh_physics)
+  if exp.init.parent:
+    states, pstep = e.branch_states(pdir, pstep, exp.init.fresh_physics, exp.init.combine_split)
+    parent = dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics)
   else:
     states = e.fresh_states()
   states = e.run(states, 0, parent, inject=inject)
@@ -321,3 +357,25 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False):
   if step < exp.steps:
     states = e.run(states, step, saved.get("parent"))
   return e, states, e.write_results(states)
+
+
+def analyze(d: pathlib.Path, steps: int = 36_000, quiet: bool = False):
+  """The learned controllers of DIR frozen, run `steps` more control steps from where they were,
+  recording every action, sensor value and centre position; results in DIR/analysis/."""
+  d = pathlib.Path(d)
+  if not (d / "config.json").is_file():
+    raise ResumeError(f"{d}: no config.json, not a results directory")
+  data = json.loads((d / "config.json").read_text())["experiment"]
+  chunk = math.gcd(steps, data["chunk"])
+  log_every = math.gcd(chunk, data["metrics"]["log_every"])
+  data.update(name=data["name"] + "-analysis", steps=steps, chunk=chunk, checkpoint_every=steps)
+  data["learning"]["frozen"] = True
+  data["metrics"].update(streams=True, record_window=steps, log_every=log_every,
+                         coverage_window=math.gcd(steps, max(log_every, data["metrics"]["coverage_window"] // log_every * log_every)),
+                         traj_head=min(steps, data["metrics"]["traj_head"]), traj_tail=min(steps, data["metrics"]["traj_tail"]))
+  data["init"] = dict(parent=str(d), combine_split=False, fresh_physics=False)
+  exp = cfg.from_dict(data)
+  out = d / "analysis"
+  if out.exists():
+    shutil.rmtree(out)
+  return run(exp, out, quiet=quiet)

@@ -1,0 +1,1 @@
+"""Reports: figures, tables and tested findings from a results directory."""
