@@ -94,8 +94,9 @@ class Experiment:
     return dataclasses.asdict(self)
 
 
-# Static fields change the program, not just numbers in it: they cannot be swept.
-STATIC_PHYSICS = ("substeps", "iterations", "ls_iterations", "solver", "integrator")
+# Static fields change the program, not just numbers in it: they cannot be swept. (arena_side
+# also sets the coverage grid, which is one per cohort.)
+STATIC_PHYSICS = ("substeps", "iterations", "ls_iterations", "solver", "integrator", "arena_side")
 CONTROL = ("split", "combined")
 IMPL = ("jax", "warp")
 

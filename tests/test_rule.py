@@ -15,33 +15,33 @@ def _transitions(rng, n_s, n_a, count):
 
 
 def _run_pimax(n_s, n_a, s, a, t, etas, dtype, floor=1e-6):
-  upd = jax.jit(rule.update, static_argnames="floor")
-
-  def body(state, x):
-    return upd(state, x[0], x[1], x[2], x[3].astype(dtype), floor), None
-
   xs = (jnp.asarray(s), jnp.asarray(a), jnp.asarray(t), jnp.asarray(etas, dtype))
   state, _ = jax.lax.scan(lambda c, x: (rule.update(c, *x[:3], x[3], floor), None),
                           rule.init(n_s, n_a, dtype), xs)
   return state
 
 
-@pytest.mark.parametrize("n_s,n_a", [(2, 2), (3, 5), (5, 3), (4, 4)])
-def test_update_matches_reference_float32(n_s, n_a):
-  rng = np.random.default_rng(n_s * 10 + n_a)
-  count = 1000
+def _random_run(seed, n_s, n_a, count=1000):
+  """Random transitions with a step size large enough that alpha moves far from uniform,
+  absorbed by the plain-loop reference."""
+  rng = np.random.default_rng(seed)
   s, a, t = _transitions(rng, n_s, n_a, count)
-  # A large constant-ish step so alpha actually moves far from uniform.
   etas = np.array([max(1.0 / (k + 2), 0.05) for k in range(count)])
   ref = RefLearner(n_s, n_a)
   for i in range(count):
     ref.update(int(s[i]), int(a[i]), int(t[i]), float(etas[i]))
+  return (s, a, t, etas), ref
+
+
+@pytest.mark.parametrize("n_s,n_a", [(2, 2), (3, 5), (5, 3), (4, 4)])
+def test_update_matches_reference_float32(n_s, n_a):
+  (s, a, t, etas), ref = _random_run(n_s * 10 + n_a, n_s, n_a)
   got = _run_pimax(n_s, n_a, s, a, t, etas, jnp.float32)
   want = ref.arrays()
   for name in ("p", "delta", "alpha"):
     np.testing.assert_allclose(np.asarray(getattr(got, name)), want[name], rtol=1e-5, atol=1e-7,
                                err_msg=name)
-  assert int(got.n) == want["n"] == count
+  assert int(got.n) == want["n"] == len(s)
   np.testing.assert_array_equal(np.asarray(got.n_sa), want["n_sa"])
   assert abs(float(rule.intrinsic_pi(got)) - ref.pi()) < 1e-5
   assert np.abs(want["alpha"] - 1.0 / n_a).max() > 0.05, "test too weak: alpha never moved"
@@ -49,13 +49,7 @@ def test_update_matches_reference_float32(n_s, n_a):
 
 @pytest.mark.parametrize("n_s,n_a", [(3, 2), (4, 4)])
 def test_update_matches_reference_float64(n_s, n_a):
-  rng = np.random.default_rng(7 + n_s)
-  count = 1000
-  s, a, t = _transitions(rng, n_s, n_a, count)
-  etas = np.array([max(1.0 / (k + 2), 0.05) for k in range(count)])
-  ref = RefLearner(n_s, n_a)
-  for i in range(count):
-    ref.update(int(s[i]), int(a[i]), int(t[i]), float(etas[i]))
+  (s, a, t, etas), ref = _random_run(7 + n_s, n_s, n_a)
   with jax.enable_x64(True):
     got = _run_pimax(n_s, n_a, s, a, t, etas, jnp.float64)
     want = ref.arrays()

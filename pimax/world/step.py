@@ -35,10 +35,11 @@ def make_step(model: mujoco.MjModel, n_robots: int, params: chain.ChainParams):
   idx = chain.indices(model, n_robots)
   wheel_dofs = jnp.asarray(idx.wheel_qvel)
   centre = idx.centre_body
-  v_max = params.v_max
   substeps = params.substeps
 
   def step(mjx_model, data, actions):
+    # v_max from the model (the actuators' ctrlrange), so a v_max sweep batches like any field.
+    v_max = mjx_model.actuator_ctrlrange[0, 1]
     data = data.replace(ctrl=jnp.clip(actions, -1.0, 1.0) * v_max)
 
     def sub(d, _):
