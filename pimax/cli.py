@@ -84,13 +84,20 @@ def main(argv=None) -> int:
 
 
 def _maybe_distributed():
-  """Multi-host: PIMAX_DISTRIBUTED=1 calls jax.distributed.initialize(), which reads the
-  coordinator address, process count and id from the environment (JAX_COORDINATOR_ADDRESS,
-  JAX_NUM_PROCESSES, JAX_PROCESS_ID) or the cluster (SLURM, Open MPI, TPU)."""
+  """Multi-host: PIMAX_DISTRIBUTED=1 calls jax.distributed.initialize() with the coordinator
+  address, process count and id from JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and
+  JAX_PROCESS_ID where set, else as JAX detects them from the cluster (SLURM, Open MPI)."""
   import os
-  if os.environ.get("PIMAX_DISTRIBUTED", "0") == "1":
-    import jax
-    jax.distributed.initialize()
+  if os.environ.get("PIMAX_DISTRIBUTED", "0") != "1":
+    return
+  import jax
+  kw = {}
+  if "JAX_COORDINATOR_ADDRESS" in os.environ:
+    kw["coordinator_address"] = os.environ["JAX_COORDINATOR_ADDRESS"]
+  for env, key in (("JAX_NUM_PROCESSES", "num_processes"), ("JAX_PROCESS_ID", "process_id")):
+    if env in os.environ:
+      kw[key] = int(os.environ[env])
+  jax.distributed.initialize(**kw)
 
 
 def _report(e, rows, n_failed):

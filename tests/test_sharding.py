@@ -122,3 +122,23 @@ def test_resume_on_two_devices_is_refused(runs):
   assert proc.returncode == 2
   assert "refusing to resume" in proc.stderr and "'device_count': 4" in proc.stderr
   assert "'device_count': 2" in proc.stderr
+
+
+def test_two_processes_of_two_devices_agree_with_one_process_of_four(runs):
+  """Multi-host on one machine: two processes, jax.distributed over localhost, 2 CPU devices each."""
+  base, out = runs
+  mh = base / "mh"
+  procs = []
+  for i in range(2):
+    env = dict(os.environ, PIMAX_DISTRIBUTED="1", JAX_COORDINATOR_ADDRESS="127.0.0.1:23471", JAX_NUM_PROCESSES="2",
+               JAX_PROCESS_ID=str(i), JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    procs.append(subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(base / "mixed.toml"), "--out",
+                                   str(mh), "--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True))
+  logs = [p.communicate(timeout=900)[0] for p in procs]
+  assert all(p.returncode == 0 for p in procs), logs
+  layout = json.loads((mh / "config.json").read_text())["layout"]
+  assert layout["device_count"] == 4 and layout["process_count"] == 2
+  for a, b in zip(_rows(mh), _rows(out[4])):
+    for k in ("intrinsic_pi_final", "recorded_pi_mm", "windowed_coverage_mean"):
+      assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k

@@ -68,6 +68,12 @@ def group(runs: list[RunSpec]) -> dict[tuple, list[RunSpec]]:
   return cohorts
 
 
+def put_global(x, sharding):
+  """A global array from a host value every process holds in full (multi-host safe)."""
+  x = np.asarray(x)
+  return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
 def make_mesh():
   """A 1-D mesh over every device (all hosts) along the run axis.
 
@@ -152,7 +158,7 @@ class Cohort:
         axes.append(0)
     model = jax.tree.unflatten(treedef, batched)
     model_axes = jax.tree.unflatten(treedef, axes)
-    model0 = jax.tree.unflatten(treedef, [x if a is None else x[0] for x, a in zip(batched, axes)])
+    model0 = jax.tree.unflatten(treedef, [x if a is None else x[0] for x, a in zip(batched, axes)])  # local
     n_ctrl = 2 * r if control == "split" else r
     n_states = b if control == "split" else b * b
     m = exp.metrics
@@ -169,7 +175,7 @@ class Cohort:
     self.seeds = np.asarray([run.seed for run in padded], np.uint32)
     self.run_sharding = NamedSharding(mesh, P("runs"))
     self.model = jax.tree.unflatten(treedef, [
-        jax.device_put(x, self.run_sharding if a == 0 else NamedSharding(mesh, P())) for x, a in zip(batched, axes)])
+        put_global(x, self.run_sharding if a == 0 else NamedSharding(mesh, P())) for x, a in zip(batched, axes)])
     self.model_specs = jax.tree.unflatten(treedef, [P("runs") if a == 0 else P() for a in axes])
     self._make_program()
     return self
@@ -185,9 +191,9 @@ class Cohort:
   # ---------------------------------------------------------- run state init
   def init_state(self) -> RunState:
     """The starting state of every run (batched)."""
-    d0 = mjx.make_data(self.model0)
+    d0 = mjx.make_data(self.model0, device=jax.local_devices()[0])
     fn = jax.vmap(lambda m, seed: self._init_one(m, d0, seed), in_axes=(self.model_axes, 0))
-    return jax.jit(fn, out_shardings=self.run_sharding)(self.model, jnp.asarray(self.seeds))
+    return jax.jit(fn, out_shardings=self.run_sharding)(self.model, put_global(self.seeds, self.run_sharding))
 
   def _init_one(self, mm, d0, seed) -> RunState:
     data = mjx.forward(mm, d0)
@@ -323,7 +329,7 @@ class Cohort:
     full = np.full((self.padded,), -1, np.int32)
     if inject is not None:
       full[:self.size] = inject
-    return self._chunk(self.model, jax.device_put(full, self.run_sharding), state)
+    return self._chunk(self.model, put_global(full, self.run_sharding), state)
 
   # ------------------------------------------------------------ finishing
   def recorded_pi(self, state: RunState):
@@ -347,8 +353,8 @@ class Cohort:
 
   def from_saveable(self, saved: dict) -> RunState:
     mm0 = self.model0
-    d0 = mjx.make_data(mm0)
-    put = lambda x: jax.device_put(x, self.run_sharding)
+    d0 = mjx.make_data(mm0, device=jax.local_devices()[0])
+    put = lambda x: x if isinstance(x, jax.Array) else put_global(x, self.run_sharding)
     data = jax.jit(jax.vmap(lambda s: mjx.set_state(mm0, d0, s, STATE_SPEC)),
                    out_shardings=self.run_sharding)(put(saved["physics"]))
     kw = {k: put(v) for k, v in saved.items() if k not in ("physics", "key", "learner")}

@@ -18,8 +18,8 @@ from pimax.world import chain
 
 
 def put_model(model: mujoco.MjModel, impl: str = "jax"):
-  """The MJX model of a compiled chain."""
-  return mjx.put_model(model, impl=impl)
+  """The MJX model of a compiled chain, on this process's first device (multi-host safe)."""
+  return mjx.put_model(model, device=jax.local_devices()[0], impl=impl)
 
 
 def make_step(model: mujoco.MjModel, n_robots: int, params: chain.ChainParams):
