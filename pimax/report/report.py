@@ -90,10 +90,18 @@ def fig_trajectories(path, cfg, cohorts):
   side = cfg["experiment"]["physics"].get("arena_side", 8.0)
   side = side[0] if isinstance(side, list) else side
   n = len(cohorts)
-  fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.4), squeeze=False, constrained_layout=True)
-  for ax, (i, z) in zip(axes[0], enumerate(cohorts)):
-    ax.plot(*z["traj_head"][0].T, color="0.6", lw=0.6, label="first 10 min")
-    ax.plot(*z["traj_tail"][0].T, color="k", lw=0.6, label="last 100 min")
+  cols = min(n, 3)
+  rws = -(-n // cols)
+  m, steps = cfg["experiment"]["metrics"], cfg["experiment"]["steps"]
+  head_min = min(m["traj_head"], steps) * CONTROL_DT_MIN
+  tail_min = min(m["traj_tail"], steps) * CONTROL_DT_MIN
+  fig, axes = plt.subplots(rws, cols, figsize=(3.4 * cols, 3.4 * rws), squeeze=False, constrained_layout=True)
+  for j in range(n, rws * cols):
+    axes[j // cols][j % cols].axis("off")
+  for i, z in enumerate(cohorts):
+    ax = axes[i // cols][i % cols]
+    ax.plot(*z["traj_head"][0].T, color="0.6", lw=0.6, label=f"first {head_min:.0f} min")
+    ax.plot(*z["traj_tail"][0].T, color="k", lw=0.6, label=f"last {tail_min:.0f} min")
     ax.set(xlim=(-side / 2, side / 2), ylim=(-side / 2, side / 2), aspect="equal",
            title=f"{_label(cfg, i)}, seed {int(z['seed'][0])}")
     ax.tick_params(labelsize=6)
