@@ -62,11 +62,13 @@ def main():
     other = summaries[row["devices"]]
     row["max_abs_diff_vs_first"] = max(abs(float(a[k]) - float(b[k])) for a, b in zip(base, other) for k in METRICS)
     row["bit_identical_to_first"] = all(a[k] == b[k] for a, b in zip(base, other) for k in METRICS)
+    row["mean_over_runs"] = {k: sum(float(r[k]) for r in other) / len(other) for k in METRICS}
     row["efficiency_vs_first"] = row["run_steps_per_s"] / rows[0]["run_steps_per_s"] / (row["devices"] / rows[0]["devices"])
   print(f"\n{'devices':>8}{'wall s':>10}{'run-steps/s':>14}{'efficiency':>12}{'max |diff|':>12}  bit-identical")
   for r in rows:
     print(f"{r['devices']:>8}{r['wall_s']:>10.1f}{r['run_steps_per_s']:>14,.0f}{r['efficiency_vs_first']:>12.2f}"
-          f"{r['max_abs_diff_vs_first']:>12.2e}  {r['bit_identical_to_first']}")
+          f"{r['max_abs_diff_vs_first']:>12.2e}  {r['bit_identical_to_first']}  "
+          f"mean intrinsic PI {r['mean_over_runs']['intrinsic_pi_final']:.4f}")
   import jax
   tag = args.tag or ("cpu" if args.cpu else jax.devices()[0].device_kind.replace(" ", "_"))
   path = pathlib.Path("results/bench") / f"scaling_{tag}.json"
