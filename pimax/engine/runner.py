@@ -181,21 +181,26 @@ class Experiment:
     bar = tqdm(total=exp.steps, initial=start, unit="step", disable=self.quiet or not is_writer(), file=sys.stderr,
                desc=f"{exp.name} ({total_runs} runs, {len(self.cohorts)} cohorts)", dynamic_ncols=True)
     t_start, step = time.perf_counter(), start
-    per_cohort = [0.0] * len(self.cohorts)
+    # Rates count from the end of the first chunk, which includes compilation.
+    per_cohort, first = [0.0] * len(self.cohorts), True
     try:
       while step < exp.steps:
         for i, c in enumerate(self.cohorts):
           t0 = time.perf_counter()
           states[i], streams = c.chunk(states[i], None if inject is None else inject[i])
           jax.block_until_ready(states[i].t)
-          per_cohort[i] += time.perf_counter() - t0
+          if not first:
+            per_cohort[i] += time.perf_counter() - t0
           if streams is not None:
             self._keep_streams(i, streams)
         step += exp.chunk
-        done = step - start
-        elapsed = time.perf_counter() - t_start
-        bar.set_postfix_str(f"{done * total_runs / elapsed:,.0f} run-steps/s | " + " ".join(
-            f"{c.label}:{done * c.size / max(t, 1e-9):,.0f}/s" for c, t in zip(self.cohorts, per_cohort)))
+        if first:
+          first, t_warm, warm_step = False, time.perf_counter(), step
+          bar.set_postfix_str(f"compiled in {t_warm - t_start:.0f} s")
+        else:
+          done = step - warm_step
+          bar.set_postfix_str(f"{done * total_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s | " + " ".join(
+              f"{c.label}:{done * c.size / max(t, 1e-9):,.0f}/s" for c, t in zip(self.cohorts, per_cohort)))
         bar.update(exp.chunk)
         if step % exp.checkpoint_every == 0 or step == exp.steps:
           self.save(mngr, step, states)
