@@ -1,7 +1,6 @@
 """analyze, report and the incremental (combined-from-split) initialisation on a tiny real run."""
 
 import json
-import pathlib
 
 import numpy as np
 import pytest
@@ -27,7 +26,7 @@ def test_incremental_init_is_the_product_policy_at_step_0(tiny):
              init=dict(parent=str(tiny / "tiny"), combine_split=True))
   e, states, (rows, _) = runner.run(config.from_dict(inc), tiny / "inc", quiet=True)
   with np.load(tiny / "tiny" / "cohort_0.npz") as z:  # cohort 0 is 1-2 (split)
-    split_alpha, split_p = z["alpha"], z["p"]
+    split_alpha = z["alpha"]
   with np.load(tiny / "inc" / "seed.npz") as s:
     seeded = s["alpha_0"]  # (runs, 1, 16, 16)
   for j in range(3):

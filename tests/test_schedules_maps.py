@@ -1,6 +1,5 @@
 """Schedules at a few k, index maps, product initialisation, bin upscaling."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -167,7 +167,6 @@ def fig_transients(path, cfg, analysis, steps: int = 150):
     c = r // 2  # centre robot
     sens = z["sensors"][0, :steps, 2 * c:2 * c + 2]
     acts = z["actions"][0, :steps]
-    b = int(cfg["experiment"]["bins"][0]) if len(cfg["experiment"]["bins"]) == 1 else None
     S = z["alpha"].shape[-2]
     if acts.shape[-1] == 2 * r:  # split: one action per wheel
       wheel_bins = acts[:, 2 * c:2 * c + 2]

@@ -9,7 +9,6 @@ from __future__ import annotations
 import pathlib
 
 import mujoco
-import numpy as np
 
 from pimax.world import chain
 
