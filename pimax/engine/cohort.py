@@ -22,7 +22,7 @@ import numpy as np
 from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
 from mujoco import mjx
 
-from pimax import rule, schedules
+from pimax import maps, rule, schedules
 from pimax.config import Experiment, params_of
 from pimax.engine import metrics as M
 from pimax.world import chain, step as world_step
@@ -156,7 +156,9 @@ class Cohort:
       else:
         batched.append(jnp.asarray(np.stack(vals)[point]))
         axes.append(0)
-    model = jax.tree.unflatten(treedef, batched)
+    run_sharding = NamedSharding(mesh, P("runs"))
+    model = jax.tree.unflatten(treedef, [
+        put_global(x, run_sharding if a == 0 else NamedSharding(mesh, P())) for x, a in zip(batched, axes)])
     model_axes = jax.tree.unflatten(treedef, axes)
     model0 = jax.tree.unflatten(treedef, [x if a is None else x[0] for x, a in zip(batched, axes)])  # local
     n_ctrl = 2 * r if control == "split" else r
@@ -173,9 +175,7 @@ class Cohort:
                n_ctrl, n_states, sizes)
     self.mesh, self.padded = mesh, len(padded)
     self.seeds = np.asarray([run.seed for run in padded], np.uint32)
-    self.run_sharding = NamedSharding(mesh, P("runs"))
-    self.model = jax.tree.unflatten(treedef, [
-        put_global(x, self.run_sharding if a == 0 else NamedSharding(mesh, P())) for x, a in zip(batched, axes)])
+    self.run_sharding = run_sharding
     self.model_specs = jax.tree.unflatten(treedef, [P("runs") if a == 0 else P() for a in axes])
     self._make_program()
     return self
@@ -222,13 +222,13 @@ class Cohort:
     """Per-wheel bins (2r,) -> controller states (C,)."""
     if self.control == "split":
       return wheel_bins
-    return wheel_bins[0::2] + self.bins * wheel_bins[1::2]
+    return maps.joint_index(wheel_bins[0::2], wheel_bins[1::2], self.bins)
 
   def _wheel_actions(self, a):
     """Controller actions (C,) -> per-wheel bins (2r,)."""
     if self.control == "split":
       return a
-    return jnp.stack([a % self.bins, a // self.bins], axis=-1).reshape(-1)
+    return jnp.stack(maps.split_index(a, self.bins), axis=-1).reshape(-1)
 
   def _make_program(self):
     exp, m = self.exp, self.exp.metrics

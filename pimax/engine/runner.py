@@ -135,7 +135,7 @@ class Experiment:
           pick = lambda sl: jax.tree.map(lambda x: x[sl], split)
           learner = {k: np.asarray(v) for k, v in
                      dataclasses.asdict(combine(pick(slice(0, None, 2)), pick(slice(1, None, 2)))).items()}
-          s = s[0::2] + run.bins * s[1::2]
+          s = maps.joint_index(s[0::2], s[1::2], run.bins)
         init["learner"] = {k: _set_row(init["learner"][k], j, learner[k]) for k in init["learner"]}
         init["s"] = _set_row(init["s"], j, s)
         for k in ("key",) + (() if fresh_physics else ("physics",)):

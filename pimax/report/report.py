@@ -14,6 +14,7 @@ import pathlib
 
 import numpy as np
 
+from pimax import maps
 from pimax.engine import metrics as M
 from pimax.report import stats
 
@@ -173,7 +174,7 @@ def fig_transients(path, cfg, analysis, steps: int = 150):
       bb = S
     else:  # combined: a = a_l + b a_r
       bb = int(round(math.sqrt(S)))
-      wheel_bins = np.stack([acts[:, c] % bb, acts[:, c] // bb], -1)
+      wheel_bins = np.stack(maps.split_index(acts[:, c], bb), -1)
     cmd = M.bin_centre(np.asarray(wheel_bins, float), bb)
     t = np.arange(len(sens)) * 0.1
     ax.bar(t - 0.025, cmd[:, 0], width=0.05, color="tab:blue", alpha=0.5, label="left command")
