@@ -24,11 +24,12 @@ from mujoco import mjx, rollout
 from pimax.world import chain, step
 
 
-def bench_mjx(n_robots: int, batch: int, control_steps: int, params: chain.ChainParams, impl: str):
+def bench_mjx(n_robots: int, batch: int, control_steps: int, params: chain.ChainParams, impl: str,
+              repeats: int = 3):
   m = chain.build(n_robots, params)
   mm = step.put_model(m, impl=impl)
   one = step.make_step(m, n_robots, params)
-  d0 = mjx.forward(mm, mjx.make_data(mm))
+  d0 = step.make_data(m, mm, n_robots, batch)
 
   def run(data, key):
     def body(carry, _):
@@ -41,14 +42,14 @@ def bench_mjx(n_robots: int, batch: int, control_steps: int, params: chain.Chain
     return data, key, s
 
   fn = jax.jit(run, donate_argnums=(0,))
-  data = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), d0)
+  data = jax.jit(jax.vmap(lambda _: mjx.forward(mm, d0)))(jnp.arange(batch))
   key = jax.random.key(0)
   t0 = time.perf_counter()
   data, key, s = fn(data, key)
   jax.block_until_ready(s)
   compile_s = time.perf_counter() - t0
   times = []
-  for _ in range(3):
+  for _ in range(repeats):
     t0 = time.perf_counter()
     data, key, s = fn(data, key)
     jax.block_until_ready(s)

@@ -70,7 +70,8 @@ class Experiment:
   checkpoint_every: int = 10_000
   keep_checkpoints: int = 3
   sensor_noise: float = 0.0  # sd of Gaussian noise on each sensor value before binning
-  impl: str = "jax"  # MJX implementation: "jax" (any device) or "warp" (CUDA)
+  impl: str = "jax"  # MJX implementation: "jax" or "warp" (fast on a CUDA GPU; runs, slowly, on CPU)
+  fuse: bool = True  # all cohorts in one program, cohorts of one chain length in one MJX batch
   learning: Learning = dataclasses.field(default_factory=Learning)
   metrics: Metrics = dataclasses.field(default_factory=Metrics)
   init: Init = dataclasses.field(default_factory=Init)

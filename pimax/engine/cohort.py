@@ -23,7 +23,7 @@ from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
 from mujoco import mjx
 
 from pimax import maps, rule, schedules
-from pimax.config import Experiment, params_of
+from pimax.config import ConfigError, Experiment, params_of
 from pimax.engine import metrics as M
 from pimax.world import chain, step as world_step
 
@@ -127,6 +127,7 @@ class Cohort:
   seeds: Any = None
   run_sharding: Any = None
   model_specs: Any = None
+  data_batch: int = 0  # warp: runs per device the contact slots are sized for (0: this cohort's)
 
   # --------------------------------------------------------------- building
   @classmethod
@@ -135,6 +136,9 @@ class Cohort:
     device count; padding is computed, never reported."""
     mesh = mesh or make_mesh()
     r, control, b = runs[0].cohort_key
+    if exp.impl == "warp" and mesh.size > 1:
+      raise ConfigError(f"impl='warp' runs on one device; this mesh has {mesh.size} "
+                        f"(use impl='jax' to shard runs over devices)")
     n_pad = -len(runs) % mesh.size
     padded = list(runs) + [runs[-1]] * n_pad
     params = [params_of(run.physics) for run in padded]
@@ -142,6 +146,9 @@ class Cohort:
     for p in params:
       uniq.setdefault(p, len(uniq))
     point = np.asarray([uniq[p] for p in params])  # each run's physics point
+    if exp.impl == "warp" and len(uniq) > 1:
+      raise ConfigError(f"impl='warp' takes one physics point per cohort; this one has {len(uniq)} "
+                        f"(a physics sweep needs impl='jax')")
     mj_models = [chain.build(r, p) for p in uniq]
     # One MJX model per distinct physics point; leaves that differ between points are
     # stacked per run (gathered by point), the others shared.
@@ -191,9 +198,14 @@ class Cohort:
   # ---------------------------------------------------------- run state init
   def init_state(self) -> RunState:
     """The starting state of every run (batched)."""
-    d0 = mjx.make_data(self.model0, device=jax.local_devices()[0])
+    d0 = self._data0()
     fn = jax.vmap(lambda m, seed: self._init_one(m, d0, seed), in_axes=(self.model_axes, 0))
     return jax.jit(fn, out_shardings=self.run_sharding)(self.model, put_global(self.seeds, self.run_sharding))
+
+  def _data0(self):
+    """An unbatched mjx.Data (for warp: contact and constraint slots for the whole batch)."""
+    return world_step.make_data(self.mj_models[0], self.model0, self.n_robots,
+                                self.data_batch or self.padded // self.mesh.size)
 
   def _init_one(self, mm, d0, seed) -> RunState:
     data = mjx.forward(mm, d0)
@@ -231,10 +243,13 @@ class Cohort:
     return jnp.stack(maps.split_index(a, self.bins), axis=-1).reshape(-1)
 
   def _make_program(self):
+    """Builds the one-run parts of a control step (``pre`` -> physics -> ``post``, and the
+    ``log_point`` at the end of every log interval) and this cohort's jitted chunk program.
+    `engine.fused` assembles the same parts for several cohorts into one program."""
     exp, m = self.exp, self.exp.metrics
     lr = exp.learning
     eta_fn = schedules.make(lr.schedule, eta_min=lr.eta_min, eta0=lr.eta0, k0=lr.k0)
-    phys_step = world_step.make_step(self.mj_models[0], self.n_robots, self.base_params)
+    self.phys_step = world_step.make_step(self.mj_models[0], self.n_robots, self.base_params)
     b, C, steps = self.bins, self.n_ctrl, exp.steps
     side = self.base_params.arena_side
     g = m.coverage_grid
@@ -243,16 +258,20 @@ class Cohort:
     rec_start = steps - z["record"]
     per_interval = exp.chunk // m.log_every
 
-    def control_step(mm, inject_at, st: RunState):
+    def pre(st: RunState):
+      """Actions of every controller and the wheel commands. Returns (commands, carry)."""
       key, k_act, k_noise = jax.random.split(st.key, 3)
       a = jax.vmap(rule.act, in_axes=(0, 0, 0))(jax.random.split(k_act, C), st.learner, st.s)
-      wheel_cmd = M.bin_centre(self._wheel_actions(a), b)
-      data, sensors, pos = phys_step(mm, st.data, wheel_cmd)
+      return M.bin_centre(self._wheel_actions(a), b), (a, key, k_noise)
+
+    def post(inject_at, st: RunState, data, sensors, pos, carry):
+      """Everything after the physics: failure checks, learning, metrics."""
+      a, key, k_noise = carry
       qvel = jnp.where(st.t == inject_at, jnp.nan, data.qvel)  # test hook; -1 never fires
       data = data.replace(qvel=qvel)
       sensors = jnp.where(st.t == inject_at, jnp.nan, sensors)
       bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(qvel)) &
-              jnp.all(jnp.abs(qvel) < BLOWUP_QVEL))
+              jnp.all(jnp.abs(qvel) < BLOWUP_QVEL)) | world_step.overflowed(data)
       failed = (st.failed_at >= 0) | bad
       if exp.sensor_noise > 0:
         sensors = jnp.clip(sensors + exp.sensor_noise * jax.random.normal(k_noise, sensors.shape), -1, 1)
@@ -279,7 +298,7 @@ class Cohort:
         return buf.at[i].set(jnp.where(ok, row, buf[i]))
 
       new = st.replace(
-          data=keep(data, st.data), learner=keep(learner, st.learner), s=keep(s_next, st.s),
+          data=data.where(failed, st.data), learner=keep(learner, st.learner), s=keep(s_next, st.s),
           key=key, t=t + 1, failed_at=jnp.where((st.failed_at < 0) & bad, t, st.failed_at),
           cov_counts=st.cov_counts.at[cell].add(live), win_counts=st.win_counts.at[cell].add(live),
           traj_head=put(st.traj_head, head_i, pos, in_head),
@@ -288,8 +307,7 @@ class Cohort:
       )
       return new, (sensors, pos, a)
 
-    def interval(mm, inject_at, st: RunState):
-      st, ys = jax.lax.scan(lambda c, _: control_step(mm, inject_at, c), st, None, length=m.log_every)
+    def log_point(st: RunState):
       li = st.t // m.log_every - 1
       ok = st.failed_at < 0
       pi = jax.vmap(rule.intrinsic_pi)(st.learner)
@@ -299,9 +317,19 @@ class Cohort:
       end = (st.t % m.coverage_window) == 0
       wi = jnp.clip(st.t // m.coverage_window - 1, 0, z["windows"] - 1)
       h = M.entropy_of_counts(st.win_counts)
-      st = st.replace(win_log=st.win_log.at[wi].set(jnp.where(end & ok, h, st.win_log[wi])),
-                      win_counts=jnp.where(end, 0, st.win_counts))
-      return st, ys
+      return st.replace(win_log=st.win_log.at[wi].set(jnp.where(end & ok, h, st.win_log[wi])),
+                        win_counts=jnp.where(end, 0, st.win_counts))
+
+    self.pre, self.post, self.log_point = pre, post, log_point
+
+    def control_step(mm, inject_at, st: RunState):
+      cmd, carry = pre(st)
+      data, sensors, pos = self.phys_step(mm, st.data, cmd)
+      return post(inject_at, st, data, sensors, pos, carry)
+
+    def interval(mm, inject_at, st: RunState):
+      st, ys = jax.lax.scan(lambda c, _: control_step(mm, inject_at, c), st, None, length=m.log_every)
+      return log_point(st), ys
 
     def chunk_one(mm, inject_at, st: RunState):
       st, ys = jax.lax.scan(lambda c, _: interval(mm, inject_at, c), st, None, length=per_interval)
@@ -314,9 +342,11 @@ class Cohort:
       st, ys = batched(model, inject, state)
       return st, (ys if m.streams else None)
 
-    # Each device steps its own runs: no communication. check_vma off around MJX.
-    sharded = jax.shard_map(local, mesh=self.mesh, in_specs=(self.model_specs, P("runs"), P("runs")),
-                            out_specs=P("runs"), check_vma=False)
+    # Each device steps its own runs: no communication. check_vma off around MJX. (warp: one
+    # device, no shard_map: its contact slots are one array for the whole batch.)
+    sharded = local if exp.impl == "warp" else jax.shard_map(
+        local, mesh=self.mesh, in_specs=(self.model_specs, P("runs"), P("runs")),
+        out_specs=P("runs"), check_vma=False)
 
     def chunk_all(model, inject, state):
       self.traces += 1  # counts compilations: a second chunk must not retrace
@@ -324,12 +354,15 @@ class Cohort:
 
     self._chunk = jax.jit(chunk_all, donate_argnums=(2,))
 
-  def chunk(self, state: RunState, inject=None):
-    """Advances every run by exp.chunk control steps. Returns (state, streams or None)."""
+  def inject_array(self, inject=None):
     full = np.full((self.padded,), -1, np.int32)
     if inject is not None:
       full[:self.size] = inject
-    return self._chunk(self.model, put_global(full, self.run_sharding), state)
+    return put_global(full, self.run_sharding)
+
+  def chunk(self, state: RunState, inject=None):
+    """Advances every run by exp.chunk control steps. Returns (state, streams or None)."""
+    return self._chunk(self.model, self.inject_array(inject), state)
 
   # ------------------------------------------------------------ finishing
   def recorded_pi(self, state: RunState):
@@ -353,7 +386,7 @@ class Cohort:
 
   def from_saveable(self, saved: dict) -> RunState:
     mm0 = self.model0
-    d0 = mjx.make_data(mm0, device=jax.local_devices()[0])
+    d0 = self._data0()
     put = lambda x: x if isinstance(x, jax.Array) else put_global(x, self.run_sharding)
     data = jax.jit(jax.vmap(lambda s: mjx.set_state(mm0, d0, s, STATE_SPEC)),
                    out_shardings=self.run_sharding)(put(saved["physics"]))

@@ -30,17 +30,20 @@ from tqdm import tqdm
 
 from pimax import config as cfg, maps, rule
 from pimax.engine import cohort as co
+from pimax.engine.fused import Fused
 
 
 class ResumeError(ValueError):
   pass
 
 
-def layout(cohorts: list[co.Cohort]) -> dict:
-  """What bitwise reproducibility depends on: backend, devices, processes, runs per cohort."""
+def layout(cohorts: list[co.Cohort], fused: "Fused | None" = None) -> dict:
+  """What bitwise reproducibility depends on: backend, devices, processes, runs per cohort, and
+  which cohorts share an MJX batch (the fused program) or "per-cohort"."""
   return dict(backend=jax.default_backend(), device_count=jax.device_count(),
               process_count=jax.process_count(),
-              cohorts=[dict(label=c.label, runs=c.size, padded=c.padded) for c in cohorts])
+              cohorts=[dict(label=c.label, runs=c.size, padded=c.padded) for c in cohorts],
+              program=fused.description if fused is not None else "per-cohort")
 
 
 def host(tree, n: int | None = None):
@@ -90,7 +93,8 @@ class Experiment:
     self.runs = co.expand(exp)
     self.mesh = co.make_mesh()
     self.cohorts = [co.Cohort.build(exp, runs, self.mesh) for runs in co.group(self.runs).values()]
-    self.layout = layout(self.cohorts)
+    self.fused = Fused(self.cohorts) if exp.fuse and len(self.cohorts) > 1 else None
+    self.layout = layout(self.cohorts, self.fused)
 
   # ------------------------------------------------------------ starting
   def fresh_states(self):
@@ -185,7 +189,13 @@ class Experiment:
     per_cohort, first = [0.0] * len(self.cohorts), True
     try:
       while step < exp.steps:
-        for i, c in enumerate(self.cohorts):
+        if self.fused is not None:
+          states, streams = self.fused.chunk(states, inject)
+          jax.block_until_ready([s.t for s in states])
+          for i, st in enumerate(streams):
+            if st is not None:
+              self._keep_streams(i, st)
+        for i, c in enumerate(self.cohorts if self.fused is None else ()):
           t0 = time.perf_counter()
           states[i], streams = c.chunk(states[i], None if inject is None else inject[i])
           jax.block_until_ready(states[i].t)
@@ -199,7 +209,8 @@ class Experiment:
           bar.set_postfix_str(f"compiled in {t_warm - t_start:.0f} s")
         else:
           done = step - warm_step
-          bar.set_postfix_str(f"{done * total_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s | " + " ".join(
+          rate = f"{done * total_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s"
+          bar.set_postfix_str(rate if self.fused is not None else rate + " | " + " ".join(
               f"{c.label}:{done * c.size / max(t, 1e-9):,.0f}/s" for c, t in zip(self.cohorts, per_cohort)))
         bar.update(exp.chunk)
         if step % exp.checkpoint_every == 0 or step == exp.steps:
