@@ -236,6 +236,9 @@ def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
   ax[0, 1].set(xlabel="batch (5-robot chains)", ylabel="µs per batched physics step", title="latency vs batch")
   ax[1, 0].set(xlabel="robots in the chain", ylabel="physics steps / s", title="throughput vs chain length")
   ax[1, 1].set(xlabel="robots in the chain", ylabel="µs per batched physics step", title="latency vs chain length")
+  for a in ax[1]:
+    a.set_xticks(range(1, 9), [str(k) for k in range(1, 9)])
+    a.minorticks_off()
   for a in ax.flat:
     a.legend(fontsize=7)
   fig.suptitle(f"{data[0]['card']}, jax {data[0]['jax']}, mujoco {data[0]['mujoco']}", fontsize=9)
