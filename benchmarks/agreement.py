@@ -21,37 +21,27 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from pimax.world import chain, step
+from pimax.world import chain, probe, step
 
 
 def run(n: int, impls: list[str], steps: int = 100) -> list[dict]:
   p = chain.ChainParams()
   m = chain.build(n, p)
-  acts = np.random.default_rng(0).uniform(-1, 1, (steps, 2 * n)).astype(np.float32)
-  dc = mujoco.MjData(m)
-  mujoco.mj_forward(m, dc)
-  qc, sc = [], []
-  for k in range(steps):
-    dc.ctrl[:] = acts[k] * p.v_max
-    for _ in range(p.substeps):
-      mujoco.mj_step(m, dc)
-    qc.append(dc.qpos.copy())
-    sc.append(step.sensors_of(m, n, dc.qvel, p.v_max))
-  qc, sc = np.array(qc), np.array(sc)
   rows = []
   for impl in impls:
     mm = step.put_model(m, impl)
     f = jax.jit(jax.vmap(step.make_step(m, n, p), in_axes=(None, 0, 0)))
-    d = jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, 1)))(jnp.arange(1))
-    q, s = [], []
-    for k in range(steps):
-      d, sens, _ = f(mm, d, jnp.asarray(acts[k][None]))
-      q.append(np.asarray(d.qpos[0]))
-      s.append(np.asarray(sens[0]))
-    eq = np.abs(np.array(q) - qc).max(1)
-    rows.append(dict(robots=n, impl=impl, control_steps=steps, max_qpos_dev=float(eq.max()),
-                     max_sensor_dev=float(np.abs(np.array(s) - sc).max()),
-                     first_step_over_1e-3=int(np.argmax(eq > 1e-3)) if (eq > 1e-3).any() else None))
+    state = dict(d=jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, 1)))(jnp.arange(1)))
+
+    def advance(a):
+      state["d"], sens, _ = f(mm, state["d"], jnp.asarray(a[None]))
+      return state["d"].qpos[0], sens[0]
+
+    dev = probe.versus_c(m, n, p, advance, steps)
+    over = dev["qpos_dev"] > 1e-3
+    rows.append(dict(robots=n, impl=impl, control_steps=steps, max_qpos_dev=dev["max_qpos_dev"],
+                     max_sensor_dev=dev["max_sensor_dev"], c_travel_m=dev["c_travel"],
+                     first_step_qpos_dev_over_0_001=int(np.argmax(over)) if over.any() else None))
     print(rows[-1], flush=True)
   return rows
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from pimax.world import chain, step
+from pimax.world import chain, probe, step
 
 P = chain.ChainParams()
 
@@ -148,20 +148,15 @@ def test_mjx_agrees_with_mujoco_c(mjx_chain):
   a 5 % gain change moves the wheels by > 1e-2 in this time.
   """
   n, m, mm, fn, d = mjx_chain
-  rng = np.random.default_rng(0)
-  acts = rng.uniform(-1, 1, (100, 2 * n)).astype(np.float32)
-  dc = mujoco.MjData(m)
-  mujoco.mj_forward(m, dc)
-  worst_q, worst_s = 0.0, 0.0
-  for k in range(100):
-    d, sens, pos = fn(mm, d, jnp.asarray(acts[k]))
-    dc.ctrl[:] = acts[k] * P.v_max
-    for _ in range(P.substeps):
-      mujoco.mj_step(m, dc)
-    worst_q = max(worst_q, np.abs(np.asarray(d.qpos) - dc.qpos).max())
-    worst_s = max(worst_s, np.abs(np.asarray(sens) - step.sensors_of(m, n, dc.qvel, P.v_max)).max())
-  assert worst_q < 2e-3 and worst_s < 2e-3, (worst_q, worst_s)
-  assert np.abs(dc.qpos[:2]).max() > 0.01  # the chain actually moved
+  state = dict(d=d)
+
+  def advance(a):
+    state["d"], sens, _ = fn(mm, state["d"], jnp.asarray(a))
+    return state["d"].qpos, sens
+
+  dev = probe.versus_c(m, n, P, advance)
+  assert dev["max_qpos_dev"] < 2e-3 and dev["max_sensor_dev"] < 2e-3, dev
+  assert dev["c_travel"] > 0.01  # the chain actually moved
 
 
 def test_mjx_step_vmaps_over_instances(mjx_chain):

@@ -9,7 +9,7 @@ from mujoco import mjx
 
 from pimax import config
 from pimax.engine import cohort as co, runner
-from pimax.world import chain, step
+from pimax.world import chain, probe, step
 
 P = chain.ChainParams()
 
@@ -26,22 +26,16 @@ def test_warp_physics_agrees_with_mujoco_c():
   mm = step.put_model(m, "warp")
   fn = jax.jit(jax.vmap(step.make_step(m, n, P), in_axes=(None, 0, 0)))
   d = jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, 1)))(jnp.arange(1))
-  rng = np.random.default_rng(0)
-  acts = rng.uniform(-1, 1, (100, 2 * n)).astype(np.float32)
-  dc = mujoco.MjData(m)
-  mujoco.mj_forward(m, dc)
-  worst_q, worst_s = 0.0, 0.0
-  for k in range(100):
-    d, sens, _ = fn(mm, d, jnp.asarray(acts[k][None]))
-    dc.ctrl[:] = acts[k] * P.v_max
-    for _ in range(P.substeps):
-      mujoco.mj_step(m, dc)
-    worst_q = max(worst_q, np.abs(np.asarray(d.qpos[0]) - dc.qpos).max())
-    worst_s = max(worst_s, np.abs(np.asarray(sens[0]) - step.sensors_of(m, n, dc.qvel, P.v_max)).max())
-    assert not np.asarray(step.overflowed(d))
-  assert worst_q < 2e-3 and worst_s < 2e-3, (worst_q, worst_s)
-  assert np.abs(dc.qpos[:2]).max() > 0.01
+  state = dict(d=d)
 
+  def advance(a):
+    state["d"], sens, _ = fn(mm, state["d"], jnp.asarray(a[None]))
+    assert not np.asarray(step.overflowed(state["d"]))
+    return state["d"].qpos[0], sens[0]
+
+  dev = probe.versus_c(m, n, P, advance)
+  assert dev["max_qpos_dev"] < 2e-3 and dev["max_sensor_dev"] < 2e-3, dev
+  assert dev["c_travel"] > 0.01
 
 def test_warp_contact_slots_too_few_are_flagged():
   n, batch = 2, 2
