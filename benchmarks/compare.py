@@ -203,6 +203,8 @@ def main():
         save()
   save()
   print(f"wrote {out} ({res['elapsed_s']:.0f} s)")
+  for png in plot([out]):  # this file alone; --plot combines several
+    print(f"wrote {png}")
 
 
 def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
@@ -242,7 +244,8 @@ def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
   for a in ax.flat:
     a.legend(fontsize=7)
   fig.suptitle(f"{data[0]['card']}, jax {data[0]['jax']}, mujoco {data[0]['mujoco']}", fontsize=9)
-  out = paths[0].parent / f"compare_{data[0]['card'].replace(' ', '_')}.png"
+  impls = "" if len(data) > 1 else f"_{data[0]['impl']}"
+  out = paths[0].parent / f"compare_{data[0]['card'].replace(' ', '_')}{impls}.png"
   fig.savefig(out, dpi=110)
   plt.close(fig)
   return [out]
