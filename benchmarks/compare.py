@@ -63,14 +63,7 @@ def bench_grid(seeds: int, impl: str, chunk: int, chunks: int, fuse: bool = True
   e = runner.Experiment(exp, pathlib.Path("/tmp/pimax-grid"), quiet=True)
   states = e.fresh_states()
 
-  def advance(states):
-    if e.fused is not None:
-      states, _ = e.fused.chunk(states)
-    else:
-      states = [c.chunk(s)[0] for c, s in zip(e.cohorts, states)]
-    jax.block_until_ready([s.t for s in states])
-    return states
-
+  advance = lambda states: e.advance(states)[0]
   states = advance(states)
   first = time.perf_counter() - t0
   times = []

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from pimax.engine.cohort import Cohort
@@ -26,8 +27,7 @@ def physics_groups(cohorts: list[Cohort]) -> list[list[int]]:
   physics point (a cohort sweeping physics fields keeps its own batch)."""
   groups: dict = {}
   for i, c in enumerate(cohorts):
-    single = all(a is None for a in jax.tree.leaves(c.model_axes, is_leaf=lambda x: x is None))
-    key = (c.n_robots, c.base_params) if single else ("own", i)
+    key = (c.n_robots, c.base_params) if len(c.mj_models) == 1 else ("own", i)
     groups.setdefault(key, []).append(i)
   return list(groups.values())
 
@@ -67,12 +67,10 @@ class Fused:
         data = world_step.merge_data([sts[i].data for i in grp], impl)
         cmd = jnp.concatenate([pres[i][0] for i in grp])
         d, sens, pos = jax.vmap(c0.phys_step, in_axes=(None, 0, 0))(models[grp[0]], data, cmd)
-        sizes = [sts[i].s.shape[0] for i in grp]
-        parts = world_step.split_data(d, sizes, impl)
-        bounds = [sum(sizes[:k]) for k in range(len(sizes) + 1)]
-        for k, i in enumerate(grp):
-          lo, hi = bounds[k], bounds[k + 1]
-          phys[i] = (parts[k], sens[lo:hi], pos[lo:hi])
+        cuts = np.cumsum([sts[i].s.shape[0] for i in grp])[:-1]
+        parts = zip(world_step.split_data(d, cuts, impl), jnp.split(sens, cuts), jnp.split(pos, cuts))
+        for i, part in zip(grp, parts):
+          phys[i] = part
       out = [jax.vmap(c.post)(inj, st, *ph, pre[1])
              for c, inj, st, ph, pre in zip(cs, injects, sts, phys, pres)]
       return tuple(o[0] for o in out), tuple(o[1] for o in out)

@@ -19,9 +19,8 @@ import math
 import pathlib
 import shutil
 import sys
-import time
-
 import dataclasses
+import time
 
 import jax
 import numpy as np
@@ -154,6 +153,24 @@ class Experiment:
       np.savez_compressed(self.out / "seed.npz", **seeded)
     return states, pstep
 
+  # ------------------------------------------------------------ advancing
+  def advance(self, states, inject=None) -> tuple[list, list, list | None]:
+    """Every run one chunk further: the fused program, or each cohort's in turn.
+
+    Returns (states, streams per cohort or None each, seconds per cohort or None when fused)."""
+    if self.fused is not None:
+      states, streams = self.fused.chunk(states, inject)
+      jax.block_until_ready([s.t for s in states])
+      return states, streams, None
+    states, streams, seconds = list(states), [], []
+    for i, c in enumerate(self.cohorts):
+      t0 = time.perf_counter()
+      states[i], ys = c.chunk(states[i], None if inject is None else inject[i])
+      jax.block_until_ready(states[i].t)
+      seconds.append(time.perf_counter() - t0)
+      streams.append(ys)
+    return states, streams, seconds
+
   # ---------------------------------------------------------- checkpoints
   def save(self, mngr, step: int, states):
     items = {f"cohort_{i}": c.to_saveable(s) for i, (c, s) in enumerate(zip(self.cohorts, states))}
@@ -189,20 +206,12 @@ class Experiment:
     per_cohort, first = [0.0] * len(self.cohorts), True
     try:
       while step < exp.steps:
-        if self.fused is not None:
-          states, streams = self.fused.chunk(states, inject)
-          jax.block_until_ready([s.t for s in states])
-          for i, st in enumerate(streams):
-            if st is not None:
-              self._keep_streams(i, st)
-        for i, c in enumerate(self.cohorts if self.fused is None else ()):
-          t0 = time.perf_counter()
-          states[i], streams = c.chunk(states[i], None if inject is None else inject[i])
-          jax.block_until_ready(states[i].t)
-          if not first:
-            per_cohort[i] += time.perf_counter() - t0
-          if streams is not None:
-            self._keep_streams(i, streams)
+        states, streams, seconds = self.advance(states, inject)
+        for i, ys in enumerate(streams):
+          if ys is not None:
+            self._keep_streams(i, ys)
+        if seconds is not None and not first:
+          per_cohort = [t + dt for t, dt in zip(per_cohort, seconds)]
         step += exp.chunk
         if first:
           first, t_warm, warm_step = False, time.perf_counter(), step

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import mujoco
+import numpy as np
 
 from pimax.world import chain
 
@@ -39,8 +40,7 @@ def versus_c(m: mujoco.MjModel, n_robots: int, p: chain.ChainParams, advance, st
   max_qpos_dev, max_sensor_dev (over steps and coordinates), qpos_dev (per step, (steps,)),
   c_travel (the largest |x| or |y| the C chain reached: it must have moved for this to mean much).
   """
-  import numpy as np
-  from pimax.world import step
+  from pimax.world import step  # here, not at the top: it imports jax, which lag_and_slip does not need
   acts = np.random.default_rng(seed).uniform(-1, 1, (steps, 2 * n_robots)).astype(np.float32)
   dc = mujoco.MjData(m)
   mujoco.mj_forward(m, dc)

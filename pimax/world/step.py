@@ -10,9 +10,9 @@ physics sweeps).
 from __future__ import annotations
 
 import jax
-import numpy as np
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from pimax.world import chain
@@ -102,7 +102,6 @@ def make_step(model: mujoco.MjModel, n_robots: int, params: chain.ChainParams):
 
 def sensors_of(model: mujoco.MjModel, n_robots: int, qvel, v_max: float):
   """Sensor vector from a qvel array (C-engine or NumPy side), same as `make_step`."""
-  import numpy as np
   idx = chain.indices(model, n_robots)
   return np.clip(np.asarray(qvel)[..., list(idx.wheel_qvel)] / v_max, -1.0, 1.0)
 
@@ -126,9 +125,10 @@ def merge_data(datas: list, impl: str):
       lambda path, *xs: jnp.concatenate(xs) if batched(path) else xs[0], *datas)
 
 
-def split_data(data, sizes: list[int], impl: str) -> list:
-  """Inverse of `merge_data` (each part gets the shared slots)."""
+def split_data(data, cuts, impl: str) -> list:
+  """Inverse of `merge_data`: the parts before, between and after the run indices ``cuts``
+  (as `jnp.split`); each part gets the shared slots."""
   batched = _batched_leaf(impl)
-  bounds = np.cumsum([0] + list(sizes))
+  bounds = [0, *(int(c) for c in cuts), None]
   return [jax.tree_util.tree_map_with_path(lambda path, x: x[lo:hi] if batched(path) else x, data)
           for lo, hi in zip(bounds[:-1], bounds[1:])]
