@@ -235,7 +235,8 @@ def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
     a.set_xticks(range(1, 9), [str(k) for k in range(1, 9)])
     a.minorticks_off()
   for a in ax.flat:
-    a.legend(fontsize=7)
+    if a.get_legend_handles_labels()[0]:  # a section may be missing from the files
+      a.legend(fontsize=7)
   fig.suptitle(f"{data[0]['card']}, jax {data[0]['jax']}, mujoco {data[0]['mujoco']}", fontsize=9)
   impls = "" if len(data) > 1 else f"_{data[0]['impl']}"
   out = paths[0].parent / f"compare_{data[0]['card'].replace(' ', '_')}{impls}.png"
