@@ -1,85 +1,182 @@
-"""The `pimax` command line."""
+"""pimax: many MJX robot chains learning, with no task and no reward, to maximise the
+predictive information of their own sensors (Zahedi, Ay & Der 2010). See docs/method.md."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import pathlib
 import sys
 
+import pimax
 
-def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(prog="pimax", description=__doc__)
-  sub = parser.add_subparsers(dest="cmd", required=True)
+EXIT_USAGE, EXIT_INTERRUPTED = 2, 130
 
-  tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure")
-  tab.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/tabular"))
-  tab.add_argument("--world", default="noisy_identity")
-  tab.add_argument("--n", type=int, default=3)
-  tab.add_argument("--steps", type=int, default=100_000)
-  tab.add_argument("--seeds", type=int, default=8)
-  tab.add_argument("--log-every", type=int, default=1000)
-  tab.add_argument("--schedule", default="harmonic")
-  tab.add_argument("--noise", type=float, default=0.1)
-  tab.add_argument("--gain", type=float, default=0.5)
-  tab.add_argument("--eta-min", type=float, default=1e-3)
 
-  runp = sub.add_parser("run", help="run an experiment file")
-  runp.add_argument("config", type=pathlib.Path)
-  runp.add_argument("--out", type=pathlib.Path, default=None, help="results directory (default results/<name>)")
-  runp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a config value, the value parsed as TOML (repeatable)")
+class CliError(ValueError):
+  pass
+
+
+def _parser() -> argparse.ArgumentParser:
+  fmt = argparse.ArgumentDefaultsHelpFormatter
+  parser = argparse.ArgumentParser(prog="pimax", description=__doc__, formatter_class=fmt)
+  parser.add_argument("--version", action="version", version=f"pimax {pimax.__version__}")
+  sub = parser.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+  sets = dict(action="append", default=[], metavar="KEY=VALUE",
+              help="override a config value, the value parsed as TOML, e.g. --set seeds=8 --set "
+                   "'learning.schedule=\"floored\"' (repeatable)")
+  quiet = dict(action="store_true", help="no progress bar")
+
+  runp = sub.add_parser("run", help="run an experiment file", formatter_class=fmt,
+                        description="Run an experiment file (TOML, see configs/) into a results directory.")
+  runp.add_argument("config", type=pathlib.Path, help="experiment file, e.g. configs/default.toml")
+  runp.add_argument("--out", type=pathlib.Path, default=None, help="results directory (default: results/<name>)")
+  runp.add_argument("--set", **sets)
   runp.add_argument("--from", dest="from_", default=None, metavar="DIR[@STEP]",
-                    help="start from the learner (and physics) state of a parent experiment's checkpoint")
-  runp.add_argument("--fresh-physics", action="store_true",
-                    help="with --from: copy only the learners, start the physics afresh")
-  runp.add_argument("--quiet", action="store_true")
+                    help="start every run from the learners, keys and physics of its match in a parent results "
+                         "directory's checkpoint (default step: the latest)")
+  runp.add_argument("--fresh-physics", action="store_true", help="with --from: copy only the learners and keys")
+  runp.add_argument("--quiet", **quiet)
 
-  res = sub.add_parser("resume", help="continue an experiment from its latest checkpoint")
-  res.add_argument("dir", type=pathlib.Path)
-  res.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="only to check: a resume with a changed config is refused")
-  res.add_argument("--quiet", action="store_true")
+  res = sub.add_parser("resume", help="continue an experiment from its latest checkpoint", formatter_class=fmt)
+  res.add_argument("dir", type=pathlib.Path, help="results directory of an interrupted run")
+  res.add_argument("--set", **dict(sets, help="only to check: a resume with a changed config is refused"))
+  res.add_argument("--quiet", **quiet)
 
-  ana = sub.add_parser("analyze", help="freeze the learned controllers of DIR and record a run of them")
-  ana.add_argument("dir", type=pathlib.Path)
-  ana.add_argument("--steps", type=int, default=36_000)
-  ana.add_argument("--quiet", action="store_true")
+  ana = sub.add_parser("analyze", help="freeze the learned controllers of DIR and record a run of them",
+                       formatter_class=fmt)
+  ana.add_argument("dir", type=pathlib.Path, help="a finished results directory; writes DIR/analysis/")
+  ana.add_argument("--steps", type=int, default=36_000, help="control steps of the analysis run")
+  ana.add_argument("--quiet", **quiet)
 
-  rep = sub.add_parser("report", help="figures, table and tested findings of DIR")
-  rep.add_argument("dir", type=pathlib.Path)
+  rep = sub.add_parser("report", help="figures, a table and the tested findings of DIR", formatter_class=fmt)
+  rep.add_argument("dir", type=pathlib.Path, help="a finished results directory")
   rep.add_argument("--incremental", type=pathlib.Path, default=None,
                    help="results of configs/incremental.toml, for finding 4")
+  rep.add_argument("--upscaled", type=pathlib.Path, default=None,
+                   help="results of an upscaling branch (bins 2b from b), compared with --scratch")
+  rep.add_argument("--scratch", type=pathlib.Path, default=None,
+                   help="the same configurations at 2b bins from scratch, for --upscaled")
 
-  args = parser.parse_args(argv)
-  _maybe_distributed()
+  ani = sub.add_parser("animate", help="a GIF of learned chains seen from above (from DIR/analysis)",
+                       formatter_class=fmt)
+  ani.add_argument("dir", type=pathlib.Path, help="a results directory with an analysis run (`pimax analyze`)")
+  ani.add_argument("--out", type=pathlib.Path, default=None, help="the GIF (default DIR/figures/chains.gif)")
+  ani.add_argument("--seconds", type=float, default=60.0, help="simulated seconds shown")
+  ani.add_argument("--fps", type=int, default=10, help="frames per second of the GIF")
+
+  tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)
+  tab.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/tabular"), help="results directory")
+  tab.add_argument("--world", default="noisy_identity", help="identity, noisy_identity or lag")
+  tab.add_argument("--n", type=int, default=3, help="states (= actions) of the world")
+  tab.add_argument("--steps", type=int, default=100_000, help="updates per seed")
+  tab.add_argument("--seeds", type=int, default=8, help="independent learners")
+  tab.add_argument("--log-every", type=int, default=1000, help="updates between PI samples")
+  tab.add_argument("--schedule", default="harmonic", help="learning-rate schedule")
+  tab.add_argument("--noise", type=float, default=0.1, help="noisy_identity: probability of a wrong next state")
+  tab.add_argument("--gain", type=float, default=0.5, help="lag: fraction of the way to the command per step")
+  tab.add_argument("--eta-min", type=float, default=1e-3, help="floored schedules: eta never below this")
+  return parser
+
+
+def main(argv=None) -> int:
+  args = _parser().parse_args(argv)
   try:
-    if args.cmd == "report":
-      from pimax.report import report
-      out = report.report(args.dir, args.incremental)
-      for f in out["findings"]:
-        print(f"{'HELD    ' if f['held'] else 'NOT HELD'}  {f['finding']}  (statistic {f['statistic']:.4g}, "
-              f"p {f['p_value']:.3g})")
-      print(f"wrote {args.dir}/report.md, findings.json, figures/ ({len(out['figures'])} figures)")
-    elif args.cmd in ("run", "resume", "analyze"):
-      from pimax import config
-      from pimax.engine import runner
-      if args.cmd == "analyze":
-        e, states, (rows, n_failed) = runner.analyze(args.dir, args.steps, quiet=args.quiet)
-      elif args.cmd == "run":
-        exp = config.load(args.config, args.set)
-        out = args.out or pathlib.Path("results") / exp.name
-        e, states, (rows, n_failed) = runner.run(exp, out, args.from_, args.fresh_physics, quiet=args.quiet)
-      else:
-        e, states, (rows, n_failed) = runner.resume(args.dir, args.set, quiet=args.quiet)
-      _report(e, rows, n_failed)
-    elif args.cmd == "tabular":
-      from pimax import tabular_job
-      tabular_job.run(args.out, world=args.world, n=args.n, steps=args.steps, seeds=args.seeds,
-                      log_every=args.log_every, schedule=args.schedule, noise=args.noise,
-                      gain=args.gain, eta_min=args.eta_min)
-  except (ValueError, FileNotFoundError) as e:
+    return _dispatch(args)
+  except KeyboardInterrupt:
+    print("pimax: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
+  except ValueError as e:  # every error of ours: config, results, resume, checkpoints
     print(f"pimax: error: {e}", file=sys.stderr)
-    return 2
+    return EXIT_USAGE
+
+
+def _dispatch(args) -> int:
+  from pimax import config
+  if args.cmd == "run":
+    exp = config.load(args.config, args.set)  # before JAX is imported: a bad file fails at once
+    if args.from_:
+      exp.init.parent = args.from_
+      exp.init.fresh_physics = exp.init.fresh_physics or args.fresh_physics
+      config.validate(exp)
+    out = args.out or pathlib.Path("results") / exp.name
+    check_out(out, exp)
+    if exp.init.parent:
+      from pimax import results
+      from pimax.engine.branch import parse_from
+      results.read_config(parse_from(exp.init.parent)[0])
+    return _engine(lambda api: api.run(exp, out, quiet=args.quiet), out)
+  if args.cmd == "resume":
+    from pimax import results
+    results.read_config(args.dir)
+    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet), args.dir)
+  if args.cmd == "analyze":
+    from pimax import results
+    results.load(args.dir)  # finished?
+    if args.steps < 1:
+      raise CliError(f"--steps={args.steps}: must be >= 1")
+    return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet), args.dir / "analysis")
+  if args.cmd == "report":
+    from pimax.report import report
+    out = report.report(args.dir, args.incremental, args.upscaled, args.scratch)
+    for f in out["findings"]:
+      print(f"{'HELD    ' if f['held'] else 'NOT HELD'}  {f['finding']}  ({f['summary']})")
+    print(f"wrote {args.dir}/report.md, findings.json, figures/ ({len(out['figures'])} figures)")
+    return 0
+  if args.cmd == "animate":
+    from pimax.report import animate
+    path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps)
+    print(f"wrote {path}")
+    return 0
+  if args.cmd == "tabular":
+    from pimax.tabular import job
+    job.run(args.out, world=args.world, n=args.n, steps=args.steps, seeds=args.seeds, log_every=args.log_every,
+            schedule=args.schedule, noise=args.noise, gain=args.gain, eta_min=args.eta_min)
+    return 0
+  raise CliError(f"unknown command {args.cmd!r}")
+
+
+def check_out(out: pathlib.Path, exp) -> None:
+  """Refuses, before anything is built, an output path that is a file (or under one), or a
+  non-empty directory that is not this experiment's unfinished results."""
+  from pimax import config
+  for p in [out, *out.parents]:
+    if p.exists() and not p.is_dir():
+      raise CliError(f"--out {out}: {p} is a file, not a directory")
+  if not out.is_dir() or not any(out.iterdir()):
+    return
+  f = out / "config.json"
+  if not f.is_file():
+    raise CliError(f"--out {out}: not empty and not a results directory; choose another --out")
+  try:
+    theirs = json.loads(f.read_text()).get("experiment", {})
+  except json.JSONDecodeError:
+    raise CliError(f"--out {out}: holds an unreadable config.json; choose another --out")
+  if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
+    raise CliError(f"{out} already holds checkpoints: `pimax resume {out}` continues it, or choose another --out")
+  changed = config.diff(theirs, exp.to_dict())
+  if changed:
+    raise CliError(f"--out {out}: holds results of another experiment ({'; '.join(changed[:3])}"
+                   f"{'; ...' if len(changed) > 3 else ''}); choose another --out")
+
+
+def _engine(call, out: pathlib.Path) -> int:
+  """Imports JAX and the engine, runs ``call(api)``, prints the run's table; Ctrl-C stops it
+  cleanly with the step that is safe."""
+  _maybe_distributed()
+  from pimax.engine import api, loop
+  try:
+    plan, rows, timing = call(api)
+  except loop.Interrupted as e:
+    if e.step is None:
+      print(f"pimax: interrupted before the first checkpoint; rerun the same `pimax run` command to start "
+            f"again", file=sys.stderr)
+    else:
+      print(f"pimax: interrupted; step {e.step:,} is saved: `pimax resume {e.out}` continues from it",
+            file=sys.stderr)
+    return EXIT_INTERRUPTED
+  _table(plan, rows, timing, out)
   return 0
 
 
@@ -87,7 +184,6 @@ def _maybe_distributed():
   """Multi-host: PIMAX_DISTRIBUTED=1 calls jax.distributed.initialize() with the coordinator
   address, process count and id from JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and
   JAX_PROCESS_ID where set, else as JAX detects them from the cluster (SLURM, Open MPI)."""
-  import os
   if os.environ.get("PIMAX_DISTRIBUTED", "0") != "1":
     return
   import jax
@@ -100,25 +196,33 @@ def _maybe_distributed():
   jax.distributed.initialize(**kw)
 
 
-def _report(e, rows, n_failed):
+def _table(plan, rows, timing, out: pathlib.Path) -> None:
   import jax
+  import numpy as np
   if jax.process_index() != 0:
     return
-  import numpy as np
-  print(f"\n{e.exp.name}: {len(rows)} runs in {e.timing['wall_s']:.1f} s -> {e.out}")
-  print(f"{'config':<10}{'runs':>5}{'intrinsic PI':>16}{'bound':>7}{'recorded PI (MM)':>18}{'win. coverage':>15}")
-  labels = list(dict.fromkeys(r["label"] for r in rows))
-  for lab in labels:
-    rs = [r for r in rows if r["label"] == lab]
-    f = lambda k: np.array([r[k] for r in rs], float)
-    pi, mm, wc = f("intrinsic_pi_final"), f("recorded_pi_mm"), f("windowed_coverage_mean")
-    print(f"{lab:<10}{len(rs):>5}{np.nanmean(pi):>9.3f} ± {np.nanstd(pi):<5.3f}{rs[0]['intrinsic_pi_bound']:>7.2f}"
-          f"{np.nanmean(mm):>11.3f} ± {np.nanstd(mm):<5.3f}{np.nanmean(wc):>10.3f}")
-  if n_failed:
-    failed = [f"run {r['run']} ({r['label']}, seed {r['seed']}) at step {r['failed_at']}" for r in rows
-              if r["status"] == "failed"]
-    print(f"{n_failed} run(s) FAILED (NaN or physics blow-up), frozen there: " + "; ".join(failed))
-  print(f"wrote {e.out}/summary.csv, cohort_*.npz, intrinsic_pi.png, config.json, checkpoints/")
+  from pimax.report import stats
+  exp = plan.exp
+  print(f"\n{exp.name}: {len(rows)} runs, {exp.steps:,} control steps each, in {timing['wall_s']:.1f} s -> {out}")
+  print("config: robots-controllers, e.g. 1-2 = one robot, a controller per wheel (split); 1-1 = one "
+        "controller for both wheels (combined); /b8 = 8 bins (4 unless shown)")
+  head = (f"{'config':<9}{'runs':>5}  {'intrinsic PI':>15}  {'of bound':>8}  {'recorded PI (MM)':>16}  "
+          f"{'null':>6}  {'win. coverage':>13}")
+  print(head)
+  for c in plan.cohorts:
+    rs = [r for r in rows if r["cohort"] == c.index]
+    col = lambda k: np.array([float(r[k]) for r in rs], float)
+    pi, mm, null, wc = col("intrinsic_pi_final"), col("recorded_pi_mm"), col("recorded_pi_null"), col("windowed_coverage_mean")
+    print(f"{c.label:<9}{len(rs):>5}  {stats.mean_sd(pi):>15}  {np.nanmean(pi) / rs[0]['intrinsic_pi_bound']:>8.0%}  "
+          f"{stats.mean_sd(mm):>16}  {np.nanmean(null):>6.2f}  {stats.mean_sd(wc):>13}")
+  print("bits; ± is the standard deviation over seeds (ddof 1, as in report.md); 'of bound' is the mean "
+        "final intrinsic PI over its bound log2 S; null: recorded PI with the pairing broken (estimator bias)")
+  failed = [r for r in rows if r["status"] == "failed"]
+  if failed:
+    print(f"{len(failed)} run(s) FAILED (NaN or physics blow-up in their world), frozen there: " + "; ".join(
+        f"run {r['run']} ({r['label']}, seed {r['seed']}) at step {r['failed_at']}" for r in failed))
+  print(f"wrote {out}/summary.csv, cohort_*.npz, intrinsic_pi.png, config.json, checkpoints/")
+  print(f"next: pimax report {out}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The learning rule of SPEC.md §1, for one controller.
+"""The learning rule of docs/method.md §1, for one controller.
 
 Every function here is written for a single, unbatched controller and is pure,
 so callers `jit` and `vmap` it at the call site (a batch of runs, the
@@ -11,7 +11,7 @@ Conventions:
   * After the replicator step every entry of ``alpha`` is clamped to at least
     ``floor`` and its row renormalised (`clamp_rows`). The paper is silent on
     this; it keeps alpha a distribution for any eta (a large eta can push an
-    entry negative).
+    entry negative). ``eta`` and ``floor`` may be traced per-run scalars.
 """
 
 from __future__ import annotations
@@ -20,6 +20,9 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.special import xlogy
+
+LN2 = 0.6931471805599453
 
 
 @jax.tree_util.register_dataclass
@@ -58,12 +61,6 @@ def init(n_s: int, n_a: int, dtype=jnp.float32) -> LearnerState:
   )
 
 
-def _xlogy2(x, y):
-  """x * log2(y) with 0 * log 0 = 0."""
-  safe = jnp.where(x > 0, y, 1.0)
-  return jnp.where(x > 0, x * jnp.log2(safe), 0.0)
-
-
 def transition(alpha: jax.Array, delta: jax.Array) -> jax.Array:
   """q(s'|s) = sum_a alpha(a|s) delta(s'|s,a); shape (S, S)."""
   return jnp.einsum("sa,sat->st", alpha, delta)
@@ -73,7 +70,7 @@ def policy_gradient(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Arr
   """F(s,a) = p(s) sum_s' delta(s'|s,a) log2(q(s'|s)/r(s')), i.e. dI/dalpha.
 
   This is the partial derivative of `intrinsic_pi` with respect to alpha with
-  p and delta held fixed (SPEC §1). Shape (S, A).
+  p and delta held fixed (method §1). Shape (S, A).
   """
   q = transition(alpha, delta)
   r = p @ q
@@ -83,11 +80,16 @@ def policy_gradient(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Arr
 
 
 def pi_of(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
-  """I(S';S) = sum_s p(s) sum_s' q(s'|s) log2(q(s'|s)/r(s')) in bits."""
+  """I(S';S) = sum_s p(s) sum_s' q(s'|s) log2(q(s'|s)/r(s')) in bits, with 0 log 0 = 0.
+
+  Summed term by term as written (xlogy of the joint and the ratio), not as H(r) - H(S'|S):
+  the difference of two entropies of a few bits loses ~1e-5 of a PI of 0.1 bits in float32.
+  """
   q = transition(alpha, delta)
   r = p @ q
   joint = p[:, None] * q
-  return jnp.sum(_xlogy2(joint, q)) - jnp.sum(_xlogy2(r, r))
+  ratio = jnp.where(q > 0, q, 1.0) / jnp.where(r > 0, r, 1.0)[None, :]
+  return jnp.sum(xlogy(joint, ratio)) / LN2
 
 
 def intrinsic_pi(state: LearnerState) -> jax.Array:
@@ -95,7 +97,7 @@ def intrinsic_pi(state: LearnerState) -> jax.Array:
   return pi_of(state.p, state.delta, state.alpha)
 
 
-def update(state: LearnerState, s, a, s_next, eta, floor: float = 1e-6) -> LearnerState:
+def update(state: LearnerState, s, a, s_next, eta, floor=1e-6) -> LearnerState:
   """Absorbs one transition (s, a, s') and takes one natural-gradient step.
 
   Args:
@@ -106,7 +108,7 @@ def update(state: LearnerState, s, a, s_next, eta, floor: float = 1e-6) -> Learn
 
   Returns:
     The updated LearnerState. The gradient uses the updated p and delta and
-    the previous alpha (SPEC §1's typo fix).
+    the previous alpha (the method's typo fix, §1).
   """
   dtype = state.p.dtype
   k = (state.n + 1).astype(dtype)
@@ -135,7 +137,7 @@ def update(state: LearnerState, s, a, s_next, eta, floor: float = 1e-6) -> Learn
   )
 
 
-def clamp_rows(alpha: jax.Array, floor: float) -> jax.Array:
+def clamp_rows(alpha: jax.Array, floor) -> jax.Array:
   """Clamps each entry to >= floor and renormalises each row to sum 1.
 
   The renormalisation rescales only the mass above the floor, so clamped

@@ -1,15 +1,19 @@
-"""Learning-rate schedules eta_k of SPEC.md §1.
+"""Learning-rate schedules eta_k of docs/method.md §1.
 
-Each is a pure function of the update index ``k`` (the k-th sample, i.e.
-``state.n + 1`` before the update) and its parameters, jit-able, returning a
-float32 scalar. ``harmonic`` is the paper's default.
+Each is a pure function of the update index ``k`` (the k-th sample, i.e. ``state.n + 1``
+before the update) and its parameters, which may be traced arrays (one value per run), and
+returns a float32 scalar. ``harmonic`` is the paper's default. `eta(kind, k, params)` picks
+one by its index in `pimax.config.SCHEDULES`, so runs with different schedules share one
+compiled program. (optax's schedules have no inverse-time decay 1/(k+1), and we want every
+parameter as a per-run array: these five lines each are the whole of it.)
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
-NAMES = ("harmonic", "floored", "warm", "warm_floored", "constant")
+from pimax.config import SCHEDULES as NAMES
 
 
 def harmonic(k):
@@ -17,48 +21,57 @@ def harmonic(k):
   return 1.0 / (jnp.asarray(k, jnp.float32) + 1.0)
 
 
-def floored(k, eta_min: float = 1e-3):
+def floored(k, eta_min=1e-3):
   """eta_k = max(1 / (k + 1), eta_min)."""
   return jnp.maximum(harmonic(k), eta_min)
 
 
-def warm(k, eta0: float = 0.1, k0: int = 1000):
+def warm(k, eta0=0.1, k0=1000):
   """Constant eta0 for k < k0, then eta0 / (k - k0 + 1): harmonic decay from eta0.
 
-  SPEC says "1/(k-k0+1)-style"; we scale it by eta0 so the schedule is
-  continuous at k0 rather than jumping up to 1.
+  The method says "1/(k-k0+1)-style"; we scale it by eta0 so the schedule is continuous at
+  k0 rather than jumping up to 1.
   """
   kf = jnp.asarray(k, jnp.float32)
-  return jnp.where(kf < k0, jnp.float32(eta0), eta0 / (kf - k0 + 1.0))
+  return jnp.where(kf < k0, jnp.asarray(eta0, jnp.float32), eta0 / (kf - k0 + 1.0))
 
 
-def warm_floored(k, eta0: float = 0.1, k0: int = 1000, eta_min: float = 1e-3):
+def warm_floored(k, eta0=0.1, k0=1000, eta_min=1e-3):
   """`warm`, never below eta_min."""
   return jnp.maximum(warm(k, eta0, k0), eta_min)
 
 
-def constant(k, eta0: float = 0.1):
+def constant(k, eta0=0.1):
   """eta_k = eta0."""
-  return jnp.full(jnp.shape(k), eta0, jnp.float32)
+  return jnp.broadcast_to(jnp.asarray(eta0, jnp.float32), jnp.shape(k))
 
 
-_PARAMS = {
-    "harmonic": (),
-    "floored": ("eta_min",),
-    "warm": ("eta0", "k0"),
-    "warm_floored": ("eta0", "k0", "eta_min"),
-    "constant": ("eta0",),
-}
+def eta(kind, k, eta0, eta_min, k0):
+  """The schedule with index ``kind`` (into `NAMES`) at update k; every argument may be a traced
+  per-run scalar. Under vmap every schedule is evaluated and one selected, bit for bit the
+  value the schedule alone gives."""
+  branches = (
+      lambda: harmonic(k),
+      lambda: floored(k, eta_min),
+      lambda: warm(k, eta0, k0),
+      lambda: warm_floored(k, eta0, k0, eta_min),
+      lambda: constant(k, eta0),
+  )
+  return jax.lax.switch(kind, branches)
 
 
-def make(name: str, **params):
-  """Returns ``eta(k)`` for a schedule by name, with only its own parameters.
+def index(name: str) -> int:
+  """The index of a schedule name in `NAMES` (what `eta` takes)."""
+  return NAMES.index(name)
+
+
+def make(name: str, eta_min=1e-3, eta0=0.1, k0=1000):
+  """``eta(k)`` of a schedule by name (for a single learner, e.g. the tabular worlds).
 
   Raises:
-    ValueError: naming the bad schedule or parameter and what is allowed.
+    ValueError: naming the bad schedule and what is allowed.
   """
-  if name not in _PARAMS:
+  if name not in NAMES:
     raise ValueError(f"learning.schedule={name!r}: allowed are {', '.join(NAMES)}")
-  fn = globals()[name]
-  kw = {key: params[key] for key in _PARAMS[name] if key in params}
-  return lambda k: fn(k, **kw)
+  kind = index(name)
+  return lambda k: eta(kind, k, eta0, eta_min, k0)

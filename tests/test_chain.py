@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from pimax.world import chain, probe, step
+from pimax.chain import model as chain, probe, step
+from pimax.chain.params import ChainParams
 
-P = chain.ChainParams()
+P = ChainParams()
 
 
 def _wheel_velocity_after_switch(model, idx, steps):
@@ -43,9 +44,9 @@ def test_names_and_sizes():
 
 def test_bad_params_are_refused_by_name():
   with pytest.raises(ValueError, match="physics.hinge_range=1.6"):
-    chain.mjcf(3, chain.ChainParams(hinge_range=1.6))
+    chain.mjcf(3, ChainParams(hinge_range=1.6))
   with pytest.raises(ValueError, match="physics.torque_limit=-1"):
-    chain.build(1, chain.ChainParams(torque_limit=-1))
+    chain.build(1, ChainParams(torque_limit=-1))
   with pytest.raises(ValueError, match="robots=0"):
     chain.build(0)
 
@@ -131,6 +132,7 @@ def test_walls_stop_the_robot():
 
 @pytest.fixture(scope="module", params=[1, 3])
 def mjx_chain(request):
+  """MJX programs take tens of seconds to compile: built once per module."""
   n = request.param
   m = chain.build(n)
   mm = step.put_model(m)
@@ -139,6 +141,7 @@ def mjx_chain(request):
   return n, m, mm, fn, d0
 
 
+@pytest.mark.slow
 def test_mjx_agrees_with_mujoco_c(mjx_chain):
   """100 control steps (1000 physics steps) of the same random actions.
 
@@ -159,15 +162,89 @@ def test_mjx_agrees_with_mujoco_c(mjx_chain):
   assert dev["c_travel"] > 0.01  # the chain actually moved
 
 
+@pytest.mark.slow
 def test_mjx_step_vmaps_over_instances(mjx_chain):
   n, m, mm, fn, d0 = mjx_chain
   batch = 3
   acts = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (batch, 2 * n)), jnp.float32)
   db = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), d0)
   out, sens, pos = jax.jit(jax.vmap(step.make_step(m, n, P), in_axes=(None, 0, 0)))(mm, db, acts)
-  assert sens.shape == (batch, 2 * n) and pos.shape == (batch, 2)
+  assert sens.shape == (batch, 2 * n) and pos.shape == (batch, 1, 2)
   for i in range(batch):
     _, s1, p1 = fn(mm, d0, acts[i])
     np.testing.assert_allclose(sens[i], s1, atol=1e-5)
     np.testing.assert_allclose(pos[i], p1, atol=1e-6)
   assert np.all(np.abs(sens) <= 1.0)
+
+
+def _c_trajectory(m, chains, acts, p=P):
+  """MuJoCo C: every robot's planar position after each control step of the given commands."""
+  d = mujoco.MjData(m)
+  idx = step.chain_indices(m, chains)
+  bodies = [b for i in idx for b in i.robot_body]
+  out = []
+  for a in acts:
+    d.ctrl[:] = a * p.v_max
+    for _ in range(p.substeps):
+      mujoco.mj_step(m, d)
+    out.append(d.xpos[bodies, :2].copy())
+  return np.array(out)
+
+
+def test_rooting_at_the_centre_robot_is_the_same_mechanism():
+  """Same bodies, joints and limits: the centre-rooted tree (5 levels for 5 robots instead of
+  7) follows the front-rooted one within 2 mm over a second of random commands (measured
+  0.6 mm). Not to rounding: MuJoCo's constraint softness scales with each body's inverse
+  weight at qpos0, which depends on the tree, and the difference does not shrink with dt
+  (0.6, 1.0, 1.1 mm at dt 0.01, 0.002, 0.0005 s). Statistical equivalence over seeds is in
+  benchmarks/fidelity.py."""
+  acts = np.random.default_rng(0).uniform(-1, 1, (10, 10))
+  front = chain.build(5, P)
+  centre = chain.build(5, ChainParams(root="centre"))
+  assert np.max(front.body_treeid) == np.max(centre.body_treeid)
+  depth = lambda m: max(_depth(m, b) for b in range(m.nbody))
+  assert (depth(front), depth(centre)) == (6, 4)
+  a, b = _c_trajectory(front, (5,), acts), _c_trajectory(centre, (5,), acts)
+  np.testing.assert_allclose(a, b, atol=2e-3)
+  assert np.ptp(a[:, :, 0]) > 2e-2  # they moved ten times that
+
+
+def _depth(m, b):
+  d = 0
+  while b:
+    b, d = m.body_parentid[b], d + 1
+  return d
+
+
+def test_chains_sharing_a_world_never_touch_each_other():
+  """A world of chains of 1, 3 and 5 robots moves each chain as it moves alone (no contact
+  pairs between chains; the solver's shared convergence moves them at rounding level)."""
+  rng = np.random.default_rng(1)
+  acts = [rng.uniform(-1, 1, (10, 2 * n)) for n in (1, 3, 5)]
+  world = chain.build((1, 3, 5), P)
+  assert world.npair == 6 * 9 and world.nu == 18
+  together = _c_trajectory(world, (1, 3, 5), np.concatenate(acts, axis=1))
+  lo = 0
+  for n, a in zip((1, 3, 5), acts):
+    alone = _c_trajectory(chain.build(n, P), (n,), a)
+    np.testing.assert_allclose(together[:, lo:lo + n], alone, atol=1e-6)
+    lo += n
+
+
+def test_state_map_moves_each_chain_between_its_world_and_itself():
+  chains = (1, 3)
+  world = chain.build(chains, P)
+  d = mujoco.MjData(world)
+  d.qvel[:] = np.arange(world.nv)
+  for _ in range(3):
+    mujoco.mj_step(world, d)
+  mujoco.mj_forward(world, d)
+  full = np.zeros(step.state_size(world))
+  mujoco.mj_getState(world, d, full, step.STATE_SPEC)
+  for k, n in enumerate(chains):
+    alone = chain.build(n, P)
+    da = mujoco.MjData(alone)
+    mujoco.mj_setState(alone, da, full[step.state_map(world, chains, k, P)], step.STATE_SPEC)
+    mujoco.mj_forward(alone, da)
+    bodies = step.chain_indices(world, chains)[k].robot_body
+    np.testing.assert_allclose(da.xpos[list(chain.indices(alone, n).robot_body)], d.xpos[list(bodies)], atol=1e-12)

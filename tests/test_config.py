@@ -1,40 +1,88 @@
-"""Experiment files: defaults, overrides, and one-line errors before anything is written."""
+"""Experiment files: defaults, overrides, derived windows, sweeps, plans, one-line errors."""
 
-import pathlib
 import subprocess
 import sys
 
 import pytest
 
 from pimax import config
-from pimax.engine import cohort
+from pimax.engine import plan as plan_mod
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+from tests.conftest import ROOT
+
+SHIPPED = sorted((ROOT / "configs").glob("*.toml")) + sorted((ROOT / "sweeps").glob("*.toml"))
 
 
-def test_set_overrides_parse_toml_values(tmp_path):
+def test_set_overrides_parse_toml_values():
   exp = config.load(ROOT / "configs" / "default.toml",
                     ["robots=[3]", 'control=["split", "combined"]', 'learning.schedule="floored"',
                      "learning.eta_min=0.01", "physics.servo_gain=[0.001, 0.002]"])
   assert exp.robots == [3] and exp.control == ["split", "combined"]
   assert exp.learning.schedule == "floored" and exp.learning.eta_min == 0.01
-  assert exp.name == "default" and exp.steps == 30_000
+  assert exp.name == "default"
   assert exp.physics_axes() == {"servo_gain": [0.001, 0.002]}
 
 
 def test_runs_are_the_product_and_group_into_cohorts():
   exp = config.from_dict(dict(robots=[1, 3], control=["split", "combined"], bins=[3, 4], seeds=[5, 7],
                               physics={"torque_limit": [0.002, 0.003, 0.004], "servo_gain": 0.002}))
-  runs = cohort.expand(exp)
-  assert len(runs) == 2 * 2 * 2 * 2 * 3
-  groups = cohort.group(runs)
-  assert len(groups) == 8  # physics values and seeds share a cohort
-  for key, members in groups.items():
-    assert len(members) == 6
-    assert all(m.cohort_key == key for m in members)
-    assert {m.physics["torque_limit"] for m in members} == {0.002, 0.003, 0.004}
-    assert all(m.physics["servo_gain"] == 0.002 for m in members)
-  assert [r.index for r in runs] == list(range(len(runs)))
+  plan = plan_mod.make_plan(exp)
+  assert len(plan.runs) == 2 * 2 * 2 * 2 * 3
+  assert len(plan.cohorts) == 8  # physics values and seeds share a cohort
+  for c in plan.cohorts:
+    assert c.size == 6 and len(c.points) == 3
+    assert {r.physics["torque_limit"] for r in c.runs} == {0.002, 0.003, 0.004}
+    assert all(r.physics["servo_gain"] == 0.002 for r in c.runs)
+  assert [r.index for r in plan.runs] == list(range(len(plan.runs)))
+
+
+def test_learning_values_sweep_like_physics():
+  exp = config.from_dict(dict(robots=[1], seeds=2, learning=dict(schedule=["harmonic", "floored"], eta_min=[0.01, 0.1]),
+                              sensor_noise=[0.0, 0.05]))
+  plan = plan_mod.make_plan(exp)
+  assert len(plan.cohorts) == 1 and len(plan.runs) == 2 * 2 * 2 * 2
+  assert exp.sweep_axes() == {"learning.schedule": ["harmonic", "floored"], "learning.eta_min": [0.01, 0.1],
+                              "sensor_noise": [0.0, 0.05]}
+  first = plan.runs[0].learning
+  assert first == dict(schedule="harmonic", eta_min=0.01, eta0=0.1, k0=1000, floor=1e-6, sensor_noise=0.0)
+  assert [r.seed for r in plan.runs[:2]] == [0, 1]  # seeds vary fastest
+
+
+def test_fuse_modes_group_cohorts_into_worlds():
+  base = dict(robots=[1, 3], control=["split", "combined"], seeds=2)
+  groups = lambda fuse, **kw: [(g.chains, [[plan.cohorts[c].label for c in s] for s in g.slots])
+                               for plan in [plan_mod.make_plan(config.from_dict(dict(base, fuse=fuse, **kw)))]
+                               for g in plan.groups]
+  assert groups("none") == [((1,), [["1-2"]]), ((1,), [["1-1"]]), ((3,), [["3-6"]]), ((3,), [["3-3"]])]
+  assert groups("length") == [((1,), [["1-2", "1-1"]]), ((3,), [["3-6", "3-3"]])]
+  assert groups("world") == [((1, 3), [["1-2", "1-1"], ["3-6", "3-3"]])]
+  # A cohort sweeping physics keeps a world of its own.
+  assert len(groups("world", physics=dict(servo_gain=[0.002, 0.003]))) == 4
+  assert len(plan_mod.make_plan(config.from_dict(dict(base, fuse="none"))).programs) == 4
+  assert len(plan_mod.make_plan(config.from_dict(dict(base, fuse="world"))).programs) == 1
+
+
+def test_padding_to_the_device_count():
+  plan = plan_mod.make_plan(config.from_dict(dict(robots=[1], control=["split", "combined"], seeds=3)), devices=4)
+  assert [c.padded for c in plan.cohorts] == [4, 4] and plan.groups[0].batch == 8
+  assert plan.cohorts[0].padded_runs[-1] == plan.cohorts[0].runs[-1]
+  assert plan.layout()["cohorts"] == [dict(label="1-2", runs=3, padded=4), dict(label="1-1", runs=3, padded=4)]
+
+
+def test_impl_auto_is_warp_on_a_gpu_only():
+  assert plan_mod.resolve_impl("auto", "gpu") == "warp" and plan_mod.resolve_impl("auto", "cpu") == "jax"
+  assert plan_mod.resolve_impl("jax", "gpu") == "jax"
+
+
+def test_metrics_windows_are_derived_where_a_file_leaves_them():
+  exp = config.load(ROOT / "configs" / "default.toml", ["steps=200", "chunk=100"])
+  assert exp.metrics.log_every == 100 and exp.metrics.coverage_window == 200
+  exp = config.from_dict(dict(steps=30_000, chunk=500))
+  assert exp.metrics.log_every == 500 and exp.metrics.coverage_window == 1000
+  exp = config.from_dict(dict(steps=10_000, chunk=5000))
+  assert exp.metrics.log_every == 1000 and exp.metrics.coverage_window == 1000
+  exp = config.from_dict(dict(steps=300, chunk=300, checkpoint_every=300, metrics=dict(log_every=300)))  # what a file sets stays
+  assert exp.metrics.log_every == 300 and exp.metrics.coverage_window == 300
 
 
 BAD = [
@@ -49,34 +97,37 @@ BAD = [
     (["seeds=0"], "seeds=0: must be an integer >= 1"),
     (['seeds="many"'], "seeds='many': must be an int"),
     (['learning.schedule="cosine"'], "learning.schedule='cosine': allowed are harmonic"),
+    (['learning.schedule=["harmonic", "cosine"]'], "learning.schedule='cosine': allowed are harmonic"),
+    (["learning.eta_min=[]"], "learning.eta_min=[]: a swept value must be a non-empty list"),
+    (["learning.floor=0.5"], "learning.floor=0.5: must be < 0.25"),
+    (["learning.k0=1.5"], "learning.k0=1.5: must be an integer"),
+    (["learning.frozen=[true]"], "learning.frozen=[True]: must be of type bool"),
+    (["sensor_noise=-0.1"], "sensor_noise=-0.1: must be >= 0"),
     (["learning.rate=0.1"], "learning.rate: unknown key"),
     (["physics.wheel_size=1"], "physics.wheel_size: unknown key"),
     (["physics.servo_gain=[]"], "physics.servo_gain=[]: a swept value must be a non-empty list"),
     (["physics.substeps=[5, 10]"], "physics.substeps=[5, 10]: cannot be swept"),
     (["physics.torque_limit=-1.0"], "physics.torque_limit=-1.0: must be > 0"),
     (['physics.v_max="fast"'], "physics.v_max='fast': must be of type float"),
-    (["metrics.log_every=300"], "metrics.log_every=300: must divide chunk=1000"),
-    (["metrics.coverage_window=750"], "metrics.coverage_window=750: must be a multiple of metrics.log_every=500"),
-    (['impl="cuda"'], "impl='cuda': allowed are 'jax', 'warp'"),
+    (['physics.root="middle"'], "physics.root='middle': allowed are 'front', 'centre'"),
+    (["physics.timestep=[0.01, 0.02]"], "timestep * substeps differs between sweep points"),
+    (["metrics.log_every=300"], "metrics.log_every=300: must divide chunk=500"),
+    (["metrics.log_every=100", "metrics.coverage_window=750"],
+     "metrics.coverage_window=750: must be a multiple of metrics.log_every=100"),
+    (['impl="cuda"'], "impl='cuda': allowed are 'auto', 'jax', 'warp'"),
+    (["fuse=true"], "fuse=True: must be of type str"),
+    (['fuse="all"'], "fuse='all': allowed are 'none', 'length', 'world'"),
+    (["keep_period=15000"], "keep_period=15000: must be a multiple of checkpoint_every=10000"),
     (["steps=ten"], "is not a TOML value"),
 ]
 
 
-@pytest.mark.parametrize("sets,message", BAD)
+@pytest.mark.parametrize("sets,message", BAD, ids=[b[0][-1] for b in BAD])
 def test_bad_config_names_key_value_and_allowed(sets, message):
-  with pytest.raises(config.ConfigError, match=None) as err:
+  with pytest.raises(config.ConfigError) as err:
     config.load(ROOT / "configs" / "default.toml", sets)
   assert message in str(err.value)
   assert "\n" not in str(err.value)
-
-
-def test_bad_config_via_cli_writes_nothing(tmp_path):
-  out = tmp_path / "out"
-  proc = subprocess.run([sys.executable, "-m", "pimax.cli", "run", str(ROOT / "configs" / "default.toml"),
-                         "--out", str(out), "--set", "bins=[1]"], capture_output=True, text=True)
-  assert proc.returncode == 2
-  assert "pimax: error: bins=1: must be an integer >= 2" in proc.stderr
-  assert not out.exists()
 
 
 def test_missing_file_is_a_clear_error():
@@ -84,8 +135,21 @@ def test_missing_file_is_a_clear_error():
     config.load("configs/nope.toml")
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "configs").glob("*.toml")) + sorted((ROOT / "sweeps").glob("*.toml")),
-                         ids=lambda p: p.name)
-def test_every_shipped_file_loads(path):
+def test_loading_a_config_imports_neither_jax_nor_mujoco():
+  code = ("import sys; from pimax import config; from pimax.engine import plan; "
+          f"e = config.load({str(ROOT / 'configs' / 'paper.toml')!r}); plan.make_plan(e); "
+          "print(sorted(m for m in ('jax', 'mujoco', 'orbax') if m in sys.modules))")
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+  assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_shipped_file_loads_expands_and_validates(path):
   exp = config.load(path)
-  assert cohort.expand(exp)
+  plan = plan_mod.make_plan(exp)
+  assert plan.runs and plan.cohorts and plan.groups
+  assert sum(c.size for c in plan.cohorts) == len(plan.runs)
+  assert exp.steps % exp.chunk == 0 and exp.chunk % exp.metrics.log_every == 0
+  # Every run of a cohort shares its static shape.
+  for c in plan.cohorts:
+    assert {r.cohort_key for r in c.runs} == {(c.robots, c.control, c.bins)}

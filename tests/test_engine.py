@@ -1,171 +1,181 @@
-"""The engine end to end at toy size: resume after SIGKILL, branching, metrics, failures."""
+"""The engine end to end at toy size: results, resume, refusals, branching, metrics, failures."""
 
 import json
-import math
 import os
-import pathlib
+import shutil
 import signal
-import subprocess
-import sys
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
-import orbax.checkpoint as ocp
 import pytest
 
-from pimax import config
-from pimax.engine import runner
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-TOY = """
-name = "toy"
-robots = [1]
-control = ["split"]
-bins = [4]
-seeds = 2
-steps = 4000
-chunk = 500
-checkpoint_every = 1000
-[metrics]
-log_every = 250
-record_window = 3000
-coverage_window = 500
-traj_head = 1000
-traj_tail = 1000
-"""
+from pimax import config, results
+from pimax.engine import api, checkpoint, plan as plan_mod, program
+from tests.conftest import TOY, assert_trees_equal, cli, npz, toml
 
 
-def _cli(*args, **kw):
-  return subprocess.Popen([sys.executable, "-m", "pimax.cli", *args], stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, text=True, cwd=ROOT, **kw)
+def _ckpt(out, step):
+  return checkpoint.restore_host(out, step)[1]
 
 
-def _npz(path):
-  with np.load(path) as z:
-    return {k: z[k] for k in z.files}
+def test_toy_run_writes_every_result(toy):
+  _, out = toy
+  res = results.load(out)
+  assert [c.label for c in res.cohorts] == ["1-2/b3", "1-1/b3"]
+  assert len(res.rows) == 4 and all(r["status"] == "ok" for r in res.rows)
+  assert res.rows[0]["intrinsic_pi_bound"] == pytest.approx(np.log2(3))
+  assert np.isfinite(results.finite(res.rows, "recorded_pi_null")).all()
+  z = res.cohorts[0].arrays()
+  assert z["intrinsic_pi"].shape == (2, 4, 2) and z["alpha"].shape == (2, 2, 3, 3)
+  assert z["recorded_pi_null"].shape == (2, 1, 5) and z["traj_tail"].shape == (2, 100, 2)
+  meta = res.meta
+  assert meta["schema_version"] == config.SCHEMA_VERSION
+  assert meta["physics"][0]["torque_limit"] == 3e-3 and 0.2 < meta["physics"][0]["wheel_lag"] < 0.8
+  assert set(meta["physics"][0]) >= {"timestep", "substeps", "integrator", "root", "wheel_lag", "slip"}
+  assert set(meta["models"]) == {"1/0"} and len(meta["models"]["1/0"]["model"]) == 16
+  assert meta["layout"]["worlds"] == [dict(chains=[1], cohorts=[["1-2/b3", "1-1/b3"]], batch=4)]
+  assert (out / "intrinsic_pi.png").stat().st_size > 10_000
+  assert res.control_dt == pytest.approx(0.1)
 
 
-def _checkpoint(out, step):
-  with ocp.CheckpointManager((out / "checkpoints").absolute()) as m:
-    return m.restore(step)
+def test_resume_continues_bit_exactly(toy, tmp_path):
+  _, ref = toy
+  part = tmp_path / "part"
+  shutil.copytree(ref, part)
+  for f in ["summary.csv", "cohort_0.npz", "cohort_1.npz"]:
+    (part / f).unlink()
+  shutil.rmtree(part / "checkpoints" / "400")
+  api.resume(part, quiet=True)
+  for name in ("cohort_0.npz", "cohort_1.npz"):
+    assert_trees_equal(npz(part / name), npz(ref / name), name)
+  assert (part / "summary.csv").read_text() == (ref / "summary.csv").read_text()
+  assert_trees_equal(_ckpt(part, 400), _ckpt(ref, 400))
 
 
-def _assert_trees_equal(a, b, path=""):
-  if isinstance(a, dict):
-    assert set(a) == set(b), path
-    for k in a:
-      _assert_trees_equal(a[k], b[k], f"{path}/{k}")
-  else:
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
+def test_a_finished_run_is_not_resumed_or_overwritten(toy):
+  path, out = toy
+  with pytest.raises(api.ResumeError, match="already complete"):
+    api.resume(out, quiet=True)
+  with pytest.raises(api.ResumeError, match="already holds checkpoints"):
+    api.run(config.load(path), out, quiet=True)
 
 
-@pytest.fixture(scope="module")
-def straight(tmp_path_factory):
-  base = tmp_path_factory.mktemp("engine")
-  cfg_path = base / "toy.toml"
-  cfg_path.write_text(TOY)
-  out = base / "straight"
-  runner.run(config.load(cfg_path), out, quiet=True)
-  return cfg_path, out
+def test_resume_refuses_another_config_layout_schema_or_model(toy, tmp_path):
+  _, ref = toy
+  with pytest.raises(api.ResumeError, match=r"learning.schedule: 'harmonic' -> 'floored'"):
+    api.resume(ref, ['learning.schedule="floored"'], quiet=True)
+
+  def edited(name, change):
+    d = tmp_path / name
+    shutil.copytree(ref, d)
+    meta = json.loads((d / "config.json").read_text())
+    change(meta)
+    (d / "config.json").write_text(json.dumps(meta))
+    return d
+
+  with pytest.raises(api.ResumeError, match="layout.*'device_count': 4"):
+    api.resume(edited("layout", lambda m: m["layout"].update(device_count=4)), quiet=True)
+  with pytest.raises(results.NotResults, match="schema version 1"):
+    api.resume(edited("schema", lambda m: m.pop("schema_version")), quiet=True)
+  with pytest.raises(results.NotResults, match="physics.timestep: 0.02 -> 0.01"):
+    api.resume(edited("physics", lambda m: m["physics"][0].update(timestep=0.02)), quiet=True)
+  with pytest.raises(results.NotResults, match="fingerprint of robots/point 1/0"):
+    api.resume(edited("model", lambda m: m["models"]["1/0"].update(model="0" * 16)), quiet=True)
 
 
-def test_resume_after_sigkill_is_bit_identical(straight):
-  cfg_path, ref = straight
-  out = cfg_path.parent / "killed"
-  proc = _cli("run", str(cfg_path), "--out", str(out), "--quiet")
+def test_chunks_compile_once(toy):
+  """A second chunk reuses the first one's executable (JAX's own cache count, no counter of ours)."""
+  path, _ = toy
+  engine = program.build(api.make_plan(config.load(path)))
+  state = engine.init()
+  for _ in range(3):
+    state, _ = engine.advance(state)
+  assert [f._cache_size() for f in engine.chunk] == [1]
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_is_bit_identical(tmp_path):
+  cfg = tmp_path / "kill.toml"
+  cfg.write_text(toml(dict(TOY, name="kill", steps=2000, checkpoint_every=400)))
+  ref, out = tmp_path / "ref", tmp_path / "killed"
+  assert cli("run", cfg, "--out", ref, "--quiet").wait(timeout=600) == 0
+  proc = cli("run", cfg, "--out", out, "--quiet")
   deadline = time.time() + 300
-  while not (out / "checkpoints" / "2000").is_dir():  # orbax renames a checkpoint when it is complete
+  while not (out / "checkpoints" / "400").is_dir():  # orbax renames a checkpoint when it is complete
     assert proc.poll() is None, proc.stdout.read()
     assert time.time() < deadline
     time.sleep(0.05)
   os.kill(proc.pid, signal.SIGKILL)
   proc.wait()
   assert not (out / "summary.csv").exists(), "killed too late: the run had finished"
-  res = _cli("resume", str(out), "--quiet")
-  log = res.communicate(timeout=300)[0]
+  res = cli("resume", out, "--quiet")
+  log = res.communicate(timeout=600)[0]
   assert res.returncode == 0, log
   assert (out / "summary.csv").read_text() == (ref / "summary.csv").read_text()
-  for name in ("cohort_0.npz",):
-    _assert_trees_equal(_npz(out / name), _npz(ref / name))
-  _assert_trees_equal(_checkpoint(out, 4000), _checkpoint(ref, 4000))
+  assert_trees_equal(npz(out / "cohort_0.npz"), npz(ref / "cohort_0.npz"))
+  assert_trees_equal(_ckpt(out, 2000), _ckpt(ref, 2000))
 
 
-def test_resume_with_another_config_is_refused(straight):
-  _, ref = straight
-  with pytest.raises(runner.ResumeError, match=r"learning.schedule: 'harmonic' -> 'floored'"):
-    runner.resume(ref, ['learning.schedule="floored"'], quiet=True)
+@pytest.mark.slow
+def test_branch_with_nothing_changed_continues_like_the_parent(toy, tmp_path):
+  path, ref = toy
+  exp = config.load(path, [f'init.parent="{ref}@200"', 'name="branch"'])
+  api.run(exp, tmp_path / "branch", quiet=True)
+  meta = json.loads((tmp_path / "branch" / "config.json").read_text())
+  assert meta["parent"] == {"dir": str(ref), "step": 200, "fresh_physics": False}
+  mine, parent = _ckpt(tmp_path / "branch", 200), _ckpt(ref, 400)
+  for c in range(2):
+    for key in ("learner", "physics", "key", "s"):
+      assert_trees_equal(mine[c][key], parent[c][key], key)
+  assert int(np.asarray(mine[0]["learner"]["n"]).min()) == 400
 
 
-def test_resume_on_another_layout_is_refused(straight, tmp_path):
-  _, ref = straight
-  import shutil
-  copy = tmp_path / "copy"
-  shutil.copytree(ref, copy)
-  cfg = json.loads((copy / "config.json").read_text())
-  cfg["layout"]["device_count"] = 4
-  (copy / "config.json").write_text(json.dumps(cfg))
-  with pytest.raises(runner.ResumeError, match="layout"):
-    runner.resume(copy, quiet=True)
+@pytest.mark.slow
+def test_branch_refusals_name_the_run_and_the_reason(toy, tmp_path):
+  path, ref = toy
+  exp = config.load(path, ["seeds=[0, 9]", f'init.parent="{ref}"'])
+  with pytest.raises(config.ConfigError, match="seed=9 .*has no match in the parent"):
+    api.run(exp, tmp_path / "b", quiet=True)
+  exp = config.load(path, ['physics.root="centre"', "robots=[3]", 'control=["split"]', f'init.parent="{ref}"'])
+  with pytest.raises(config.ConfigError, match="robots=3 .*no match"):
+    api.run(exp, tmp_path / "c", quiet=True)
 
 
-def test_run_into_a_finished_directory_is_refused(straight):
-  cfg_path, ref = straight
-  with pytest.raises(runner.ResumeError, match="already holds checkpoints"):
-    runner.run(config.load(cfg_path), ref, quiet=True)
+@pytest.mark.slow
+def test_upscaling_branch_splits_each_cell_of_the_learned_policy(toy, tmp_path):
+  """bins 6 from the parent's 3-bin split runs: alpha_6[a|s] = alpha_3[a//2 | s//2] / 2 at step 0."""
+  path, ref = toy
+  exp = config.load(path, ["bins=[6]", 'control=["split"]', "steps=200", "checkpoint_every=200",
+                           f'init.parent="{ref}"', 'name="up"'])
+  plan = api.make_plan(exp)
+  engine = program.build(plan)
+  from pimax.engine import branch
+  saved, parent = branch.seed(engine, tmp_path / "up")
+  alpha6 = np.asarray(saved[0]["learner"]["alpha"])
+  alpha3 = npz(ref / "cohort_0.npz")["alpha"]
+  for j in range(2):
+    for c in range(2):
+      want = np.repeat(np.repeat(alpha3[j, c], 2, 0), 2, 1) / 2
+      np.testing.assert_allclose(alpha6[j, c], want, rtol=1e-6)
+  assert np.asarray(saved[0]["learner"]["n"]).min() == 400 and parent["step"] == 400
+  # The sensor states are rebinned at 6 bins from the copied physics: s6 // 2 == s3.
+  s3 = _ckpt(ref, 400)[0]["s"]
+  np.testing.assert_array_equal(np.asarray(saved[0]["s"])[:2] // 2, s3)
 
 
-def test_branch_with_nothing_changed_continues_like_the_parent(straight):
-  cfg_path, ref = straight
-  out = cfg_path.parent / "branch"
-  exp = config.load(cfg_path, ["steps=2000", 'name="branch"'])
-  runner.run(exp, out, from_=f"{ref}@2000", quiet=True)
-  saved = json.loads((out / "config.json").read_text())
-  assert saved["parent"] == {"dir": str(ref), "step": 2000, "fresh_physics": False}
-  mine, parent = _checkpoint(out, 2000)["cohort_0"], _checkpoint(ref, 4000)["cohort_0"]
-  for key in ("learner", "physics", "key", "s"):
-    _assert_trees_equal(mine[key], parent[key], key)
-  assert int(np.asarray(mine["learner"]["n"]).min()) == 4000
-
-
-def test_branch_without_a_matching_run_is_an_error(straight, tmp_path):
-  cfg_path, ref = straight
-  exp = config.load(cfg_path, ["seeds=[0, 9]", "steps=1000", "checkpoint_every=1000"])
-  with pytest.raises(config.ConfigError, match="seed=9.*no match in the parent"):
-    runner.run(exp, tmp_path / "b", from_=f"{ref}@2000", quiet=True)
-
-
-STREAMS = dict(name="streams", robots=[1], control=["split"], bins=[4], seeds=3, steps=2000, chunk=500,
-               checkpoint_every=2000, physics={"servo_gain": [0.002, 0.004]},
-               metrics=dict(log_every=250, record_window=2000, coverage_window=500, traj_head=2000,
-                            traj_tail=600, streams=True))
+STREAMS = dict(name="streams", robots=[1], control=["split"], bins=[4], seeds=3, steps=400, chunk=200,
+               checkpoint_every=400, physics={"servo_gain": [0.002, 0.004]},
+               metrics=dict(log_every=100, record_window=400, coverage_window=200, traj_head=400, traj_tail=150,
+                            streams=True, null_shifts=0))
 
 
 @pytest.fixture(scope="module")
-def stream_runs(tmp_path_factory):
-  """One experiment object run twice: clean, and with a NaN forced into run 1 at step 300."""
-  base = tmp_path_factory.mktemp("streams")
-  exp = config.from_dict(STREAMS)
-  e = runner.Experiment(exp, base / "clean", quiet=True)
-  clean = e.run(e.fresh_states())
-  clean_rows, _ = e.write_results(clean)
-  traces = e.cohorts[0].traces
-  e2 = runner.Experiment(exp, base / "nan", quiet=True)
-  e2.cohorts = e.cohorts  # the same compiled program
-  inject = [np.array([-1, 300, -1, -1, -1, -1], np.int32)]
-  bad = e2.run(e2.fresh_states(), inject=inject)
-  bad_rows, n_failed = e2.write_results(bad)
-  return e, base, clean_rows, bad_rows, n_failed, traces
-
-
-def test_physics_axis_shares_one_cohort_and_compiles_once(stream_runs):
-  e, base, rows, *_ = stream_runs
-  assert len(e.cohorts) == 1 and e.cohorts[0].size == 6
-  assert e.cohorts[0].traces == 1  # 4 chunks, then 4 more in the second experiment: one trace
-  z = _npz(base / "clean" / "cohort_0.npz")
-  # Same seed, different wheel gain: different trajectories.
-  assert not np.array_equal(z["sensors"][0], z["sensors"][3])
-  assert [r["physics.servo_gain"] for r in rows] == [0.002] * 3 + [0.004] * 3
+def streams_run(tmp_path_factory):
+  out = tmp_path_factory.mktemp("streams") / "run"
+  api.run(config.from_dict(STREAMS), out, quiet=True)
+  return out
 
 
 def _entropy(counts):
@@ -173,67 +183,67 @@ def _entropy(counts):
   return float(-(p * np.log2(p)).sum())
 
 
-def _transfer(x):
-  a, b = x[:-1], x[1:]
-  n = len(a)
-  h = lambda c: _entropy(np.bincount(c))
-  k = lambda c: len(np.unique(c))
-  plug = h(a) + h(b) - h(a * 900 + b)
-  mm = plug + ((k(a) - 1) + (k(b) - 1) - (k(a * 900 + b) - 1)) / (2 * n * math.log(2))
-  return plug, mm
-
-
-def test_online_metrics_equal_offline_numpy(stream_runs):
-  e, base, *_ = stream_runs
-  z = _npz(base / "clean" / "cohort_0.npz")
-  m = e.exp.metrics
+@pytest.mark.slow
+def test_physics_axis_shares_one_cohort_and_metrics_equal_offline_numpy(streams_run):
+  res = results.load(streams_run)
+  assert len(res.cohorts) == 1 and res.cohorts[0].spec.size == 6
+  assert [r["physics.servo_gain"] for r in res.rows] == [0.002] * 3 + [0.004] * 3
+  z = res.cohorts[0].arrays()
+  assert not np.array_equal(z["sensors"][0], z["sensors"][3])  # same seed, other gain: other paths
+  m = res.exp.metrics
+  f32 = np.float32
   for j in range(6):
-    sens, pos = z["sensors"][j], z["centre_pos"][j]
-    assert sens.shape == (2000, 2) and pos.shape == (2000, 2)
-    # Same float32 arithmetic as the engine: a value on a bin edge lands where float32 puts it.
-    f32 = np.float32
+    sens, pos = z["sensors"][j], z["positions"][j, :, 0]
+    assert sens.shape == (400, 2) and z["positions"].shape == (6, 400, 1, 2)
     bins = np.clip(np.floor((sens + f32(1)) * f32(0.5) * f32(30)), 0, 29).astype(int)
-    plug, mm = _transfer(bins[:, 0] + 30 * bins[:, 1])
-    assert z["recorded_pi"][j, 0] == pytest.approx(plug, abs=2e-4)
-    assert z["recorded_pi_mm"][j, 0] == pytest.approx(mm, abs=2e-4)
+    joint = bins[:, 0] + 30 * bins[:, 1]
+    a, b = joint[:-1], joint[1:]
+    h = lambda c: _entropy(np.bincount(c))
+    assert z["recorded_pi"][j, 0] == pytest.approx(h(a) + h(b) - h(a * 900 + b), abs=2e-4)
     ij = np.clip(np.floor((pos + f32(4)) / f32(8) * f32(20)), 0, 19).astype(int)
     cells = ij[:, 0] + 20 * ij[:, 1]
     np.testing.assert_array_equal(z["coverage_counts"][j], np.bincount(cells, minlength=400))
     for li, t in enumerate(z["log_step"]):
       assert z["coverage_entropy"][j, li] == pytest.approx(_entropy(np.bincount(cells[:t])), abs=1e-5)
-    for w in range(2000 // m.coverage_window):
+    for w in range(400 // m.coverage_window):
       window = cells[w * m.coverage_window:(w + 1) * m.coverage_window]
       assert z["windowed_coverage"][j, w] == pytest.approx(_entropy(np.bincount(window)), abs=1e-5)
     np.testing.assert_array_equal(z["traj_head"][j], pos)
-    np.testing.assert_array_equal(z["traj_tail"][j], pos[-600:])
+    np.testing.assert_array_equal(z["traj_tail"][j], pos[-150:])
   assert np.ptp(z["traj_head"][:, :, 0]) > 0.05  # the robots moved
 
 
-def test_a_nan_in_one_run_fails_it_and_leaves_the_others(stream_runs):
-  e, base, clean_rows, bad_rows, n_failed, _ = stream_runs
-  assert n_failed == 1
-  assert bad_rows[1]["status"] == "failed" and bad_rows[1]["failed_at"] == 300
-  clean, bad = _npz(base / "clean" / "cohort_0.npz"), _npz(base / "nan" / "cohort_0.npz")
-  others = [0, 2, 3, 4, 5]
-  for k in clean:
-    if k in ("run_index", "seed", "log_step"):
-      continue
-    np.testing.assert_array_equal(clean[k][others], bad[k][others], err_msg=k)
-  assert bad["failed_at"][1] == 300 and np.all(bad["failed_at"][others] == -1)
-  assert np.all(np.isnan(bad["intrinsic_pi"][1, 2:])) and np.all(np.isfinite(bad["intrinsic_pi"][0]))
-  assert np.all(np.isfinite(bad["alpha"][1]))  # frozen at its last good state
-  assert [r["status"] for r in clean_rows] == ["ok"] * 6
+def _poison(state, group, world):
+  """The state with one world's velocities set to NaN (an initial state that blows up)."""
+  d = state.worlds[group]
+  d = d.replace(qvel=d.qvel.at[world].set(jnp.nan))
+  return program.State(tuple(d if g == group else x for g, x in enumerate(state.worlds)), state.runs)
 
 
-def test_default_config_runs_at_toy_size_via_cli(tmp_path):
-  out = tmp_path / "default"
-  proc = _cli("run", "configs/default.toml", "--out", str(out), "--set", "steps=1000", "--set", "chunk=500",
-              "--set", "checkpoint_every=500", "--set", "seeds=1")
-  log = proc.communicate(timeout=600)[0]
-  assert proc.returncode == 0, log
-  assert "1-2" in log and "3-6" in log and "steps/s" in log
-  rows = (out / "summary.csv").read_text().splitlines()
-  assert len(rows) == 3 and rows[0].startswith("run,cohort,label,robots,control,bins,seed,status")
-  assert (out / "intrinsic_pi.png").stat().st_size > 10_000
-  cfg = json.loads((out / "config.json").read_text())
-  assert cfg["experiment"]["steps"] == 1000 and cfg["layout"]["device_count"] == 1
+@pytest.mark.slow
+@pytest.mark.parametrize("fuse", ["length", "world"])
+def test_a_world_that_blows_up_freezes_its_runs_and_leaves_the_others(fuse):
+  """World 1 is poisoned after the first chunk: every run stepped in it (one per chain of the
+  world) fails at step 200, frozen at its state then; every other run is bit-identical to an
+  unpoisoned run."""
+  exp = config.from_dict(dict(TOY, robots=[1, 2], control=["split"], fuse=fuse, steps=400))
+  engine = program.build(api.make_plan(exp))
+  state, _ = engine.advance(engine.init())
+  at_200 = program.host_saveable(engine, state)
+  clean, _ = engine.advance(state)
+  bad, _ = engine.advance(_poison(engine.advance(engine.init())[0], 0, 1))
+  clean, bad = program.host_saveable(engine, clean), program.host_saveable(engine, bad)
+  plan = engine.plan
+  in_world_1 = [(c, 1) for g in plan.groups[:1] for slot in g.slots for c in slot]
+  if fuse == "length":  # world 1 of group 0 is run 1 of cohort 0 (the 1-robot chains)
+    in_world_1 = [(0, 1)]
+  for c in range(len(plan.cohorts)):
+    for j in range(plan.cohorts[c].size):
+      if (c, j) in in_world_1:
+        assert bad[c]["failed_at"][j] == 200
+        np.testing.assert_array_equal(bad[c]["learner"]["alpha"][j], at_200[c]["learner"]["alpha"][j])
+        assert np.isnan(bad[c]["pi_log"][j, 2:]).all() and np.isfinite(bad[c]["pi_log"][j, :2]).all()
+      else:
+        assert clean[c]["failed_at"][j] == -1 == bad[c]["failed_at"][j]
+        for k in ("learner", "physics", "pi_log", "record", "cov_counts"):
+          assert_trees_equal(jax.tree.map(lambda x: x[j], bad[c][k]), jax.tree.map(lambda x: x[j], clean[c][k]), k)

@@ -81,3 +81,19 @@ def test_upscale_splits_cells():
   np.testing.assert_allclose(up.delta.sum(-1), 1, rtol=1e-6)
   np.testing.assert_allclose(up.p.sum(), 1, rtol=1e-6)
   assert int(up.n_sa[5, 4]) == int(st.n_sa[2, 2])
+
+
+def test_eta_picks_each_schedule_bit_for_bit_under_vmap():
+  import jax
+  k = jnp.array([1, 7, 1500, 10**6], jnp.int32)
+  eta0, eta_min, k0 = jnp.float32(0.2), jnp.float32(0.01), jnp.float32(1000)
+  for name in schedules.NAMES:
+    want = {"harmonic": lambda: schedules.harmonic(k), "floored": lambda: schedules.floored(k, 0.01),
+            "warm": lambda: schedules.warm(k, 0.2, 1000), "warm_floored": lambda: schedules.warm_floored(k, 0.2, 1000, 0.01),
+            "constant": lambda: schedules.constant(k, 0.2)}[name]()
+    kinds = jnp.full(k.shape, schedules.index(name), jnp.int32)
+    got = jax.jit(jax.vmap(lambda kind, kk: schedules.eta(kind, kk, eta0, eta_min, k0)))(kinds, k)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want), err_msg=name)
+  # Per-run parameters: two runs of one schedule with different eta_min.
+  got = jax.vmap(lambda m: schedules.eta(schedules.index("floored"), 10**6, eta0, m, k0))(jnp.array([0.01, 0.1]))
+  np.testing.assert_allclose(got, [0.01, 0.1], rtol=1e-6)

@@ -15,7 +15,9 @@ import sys
 import numpy as np
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+from tests.conftest import ROOT, npz as _npz
+
+pytestmark = pytest.mark.slow
 
 MIXED = """
 name = "mixed"
@@ -23,15 +25,16 @@ robots = [1]
 control = ["split", "combined"]
 bins = [2]
 seeds = 3
-steps = 1000
+steps = 500
 chunk = 250
 checkpoint_every = 250
 [metrics]
 log_every = 250
-record_window = 1000
+record_window = 500
 coverage_window = 250
 traj_head = 250
 traj_tail = 250
+null_shifts = 3
 """
 
 
@@ -45,11 +48,6 @@ def _pimax(devices, *args):
 def _rows(out):
   with open(out / "summary.csv") as f:
     return list(csv.DictReader(f))
-
-
-def _npz(path):
-  with np.load(path) as z:
-    return {k: z[k] for k in z.files}
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +103,7 @@ def test_resume_on_four_devices_is_bit_exact(runs):
   shutil.copytree(out[4], part)
   for f in ("summary.csv", "cohort_0.npz", "cohort_1.npz", "intrinsic_pi.png"):
     (part / f).unlink()
-  for step in ("750", "1000"):
-    shutil.rmtree(part / "checkpoints" / step)
+  shutil.rmtree(part / "checkpoints" / "500")
   proc = _pimax(4, "resume", str(part))
   assert proc.returncode == 0, proc.stdout + proc.stderr
   assert (part / "summary.csv").read_text() == (out[4] / "summary.csv").read_text()
@@ -140,5 +137,26 @@ def test_two_processes_of_two_devices_agree_with_one_process_of_four(runs):
   layout = json.loads((mh / "config.json").read_text())["layout"]
   assert layout["device_count"] == 4 and layout["process_count"] == 2
   for a, b in zip(_rows(mh), _rows(out[4])):
+    for k in ("intrinsic_pi_final", "recorded_pi_mm", "windowed_coverage_mean"):
+      assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k
+
+
+def test_warp_on_two_devices_gives_each_its_own_contact_slots(runs, tmp_path):
+  """MJX-Warp keeps one contact buffer per batch: sharded, each device steps its own worlds
+  with its own slots, and the runs agree with one device's."""
+  pytest.importorskip("warp")
+  base, out = runs
+  cfg = base / "mixed.toml"
+  results = {}
+  for n in (2, 1):
+    results[n] = tmp_path / f"w{n}"
+    short = [f"--set={kv}" for kv in ("steps=50", "chunk=25", "checkpoint_every=25", "metrics.log_every=25",
+                                      "metrics.coverage_window=25", "metrics.record_window=50", "metrics.traj_head=25",
+                                      "metrics.traj_tail=25", 'impl="warp"', 'fuse="world"')]
+    proc = _pimax(n, "run", str(cfg), "--out", str(results[n]), *short)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+  layout = json.loads((results[2] / "config.json").read_text())["layout"]
+  assert layout["impl"] == "warp" and layout["device_count"] == 2
+  for a, b in zip(_rows(results[2]), _rows(results[1])):
     for k in ("intrinsic_pi_final", "recorded_pi_mm", "windowed_coverage_mean"):
       assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k

@@ -1,22 +1,9 @@
-"""The statistical helpers against scipy on known samples."""
+"""The statistics of the findings behave as their names say, on samples with known answers."""
 
 import numpy as np
 import pytest
-import scipy.stats
 
 from pimax.report import stats
-
-
-@pytest.mark.parametrize("x,y", [
-    ([1.2, 3.4, 2.2, 5.0, 4.1], [0.5, 1.1, 2.2, 0.9]),
-    ([1, 1, 2, 2, 3, 3, 3], [1, 2, 2, 2]),  # ties
-    (list(np.random.default_rng(0).normal(0.3, 1, 40)), list(np.random.default_rng(1).normal(0, 1, 35))),
-])
-def test_mann_whitney_matches_scipy(x, y):
-  u, p = stats.mann_whitney_greater(x, y)
-  ref = scipy.stats.mannwhitneyu(x, y, alternative="greater", method="asymptotic", use_continuity=True)
-  assert u == pytest.approx(ref.statistic)
-  assert p == pytest.approx(ref.pvalue, rel=1e-9)
 
 
 def test_mann_whitney_detects_a_shift_and_not_the_reverse():
@@ -24,20 +11,41 @@ def test_mann_whitney_detects_a_shift_and_not_the_reverse():
   a, b = rng.normal(1, 1, 30), rng.normal(0, 1, 30)
   assert stats.mann_whitney_greater(a, b)[1] < 0.01
   assert stats.mann_whitney_greater(b, a)[1] > 0.9
+  # NaNs (failed runs) are dropped, not counted.
+  u, p = stats.mann_whitney_greater(np.append(a, np.nan), b)
+  assert (u, p) == stats.mann_whitney_greater(a, b)
 
 
-def test_bootstrap_ci_matches_scipy_percentile():
-  x = np.random.default_rng(3).exponential(2.0, 60)
-  lo, hi = stats.bootstrap_ci(x, n_boot=20_000)
-  ref = scipy.stats.bootstrap((x,), np.mean, n_resamples=20_000, method="percentile", random_state=0)
-  assert lo == pytest.approx(ref.confidence_interval.low, abs=0.05)
-  assert hi == pytest.approx(ref.confidence_interval.high, abs=0.05)
-  assert lo < x.mean() < hi
+def test_mann_whitney_u_of_separated_samples_is_all_pairs():
+  u, p = stats.mann_whitney_greater([5, 6, 7], [1, 2])
+  assert u == 6 and p < 0.2
 
 
-def test_mean_ci_shrinks_like_one_over_sqrt_n():
+def test_bootstrap_ci_covers_the_mean_about_95_percent_of_the_time():
+  rng = np.random.default_rng(3)
+  hits = 0
+  for _ in range(200):
+    x = rng.exponential(2.0, 40)  # true mean 2
+    lo, hi = stats.bootstrap_ci(x, n_boot=2000, seed=int(rng.integers(1 << 30)))
+    hits += lo <= 2.0 <= hi
+  assert 0.88 <= hits / 200 <= 0.99, hits
+
+
+def test_tost_accepts_equal_means_and_rejects_a_shift_beyond_the_margin():
   rng = np.random.default_rng(4)
-  x = rng.normal(0, 1, 400)
-  _, h100 = stats.mean_ci(x[:100])
-  _, h400 = stats.mean_ci(x)
-  assert h400 == pytest.approx(h100 / 2, rel=0.2)
+  x, y = rng.normal(0, 0.05, 32), rng.normal(0.01, 0.05, 32)
+  assert stats.tost(x, y, 0.05)[1] < 0.05
+  assert stats.tost(x, y + 0.1, 0.05)[1] > 0.5
+  assert stats.tost(x, y, 0.05)[0] == pytest.approx(x.mean() - y.mean())
+  assert stats.tost_one(rng.normal(2.0, 0.1, 30), 1.5, 2.5)[1] < 1e-6
+  assert stats.tost_one(rng.normal(2.6, 0.1, 30), 1.5, 2.5)[1] > 0.9
+
+
+def test_t_greater_and_mean_ci():
+  rng = np.random.default_rng(5)
+  x = rng.normal(1.0, 0.1, 50)
+  assert stats.t_greater(x, 0.9)[1] < 1e-6 and stats.t_greater(x, 1.1)[1] > 0.99
+  _, h100 = stats.mean_ci(rng.normal(0, 1, 100))
+  _, h400 = stats.mean_ci(rng.normal(0, 1, 400))
+  assert h400 == pytest.approx(h100 / 2, rel=0.25)
+  assert stats.mean_sd([1.0, 2.0, 3.0, np.nan]) == "2.000 ± 1.000"

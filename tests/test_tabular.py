@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pimax import schedules
-from pimax.worlds import tabular
+from pimax.tabular import worlds as tabular
 
 
 def test_worlds_are_stochastic_tensors():

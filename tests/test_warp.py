@@ -2,20 +2,22 @@
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
 
 from pimax import config
-from pimax.engine import cohort as co, runner
-from pimax.world import chain, probe, step
-
-P = chain.ChainParams()
-
-BASE = dict(name="warp", robots=[1], control=["split"], seeds=2)
+from pimax.chain import model as chain, probe, step
+from pimax.chain.params import ChainParams
+from pimax.engine import api, program
+from tests.conftest import TOY, assert_trees_equal
 
 pytest.importorskip("warp", reason="warp-lang is in the test extra; CI installs it")
+pytestmark = pytest.mark.slow
+
+P = ChainParams()
+WARP = dict(TOY, name="warp", robots=[1], control=["split"], impl="warp", steps=40, chunk=20, checkpoint_every=20,
+            metrics=dict(log_every=20, coverage_window=20, record_window=40, traj_head=40, traj_tail=20, null_shifts=2))
 
 
 def test_warp_physics_agrees_with_mujoco_c():
@@ -37,6 +39,7 @@ def test_warp_physics_agrees_with_mujoco_c():
   assert dev["max_qpos_dev"] < 2e-3 and dev["max_sensor_dev"] < 2e-3, dev
   assert dev["c_travel"] > 0.01
 
+
 def test_warp_contact_slots_too_few_are_flagged():
   n, batch = 2, 2
   m = chain.build(n)
@@ -51,27 +54,23 @@ def test_warp_contact_slots_too_few_are_flagged():
     assert bool(np.asarray(step.overflowed(d))) == expect, naconmax
 
 
-def test_warp_cohort_resumes_bit_exactly():
-  exp = config.from_dict(dict(BASE, impl="warp", steps=40, chunk=20, checkpoint_every=20,
-                              metrics=dict(log_every=20, coverage_window=20, record_window=40, traj_head=40,
-                                           traj_tail=20)))
-  c = co.Cohort.build(exp, co.expand(exp))
-  st, _ = c.chunk(c.init_state())
-  saved = runner.host(c.to_saveable(st))
-  st, _ = c.chunk(st)
-  resumed, _ = c.chunk(c.from_saveable(saved))
-  a, b = runner.host(c.to_saveable(st)), runner.host(c.to_saveable(resumed))
-  for k in a:
-    if isinstance(a[k], dict):
-      for j in a[k]:
-        np.testing.assert_array_equal(a[k][j], b[k][j], err_msg=f"{k}/{j}")
-    else:
-      np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-  assert np.all(a["failed_at"] == -1) and np.all(a["t"] == 40)
+def test_warp_runs_resume_bit_exactly():
+  engine = program.build(api.make_plan(config.from_dict(WARP)))
+  st, _ = engine.advance(engine.init())
+  saved = program.host_saveable(engine, st)
+  st, _ = engine.advance(st)
+  resumed, _ = engine.advance(engine.from_saveable(program.put_saveable(engine, saved)))
+  a, b = program.host_saveable(engine, st), program.host_saveable(engine, resumed)
+  assert_trees_equal(a, b)
+  assert np.all(a[0]["failed_at"] == -1) and np.all(a[0]["t"] == 40)
 
 
-def test_warp_refuses_a_physics_sweep_by_name():
-  exp = config.from_dict(dict(BASE, impl="warp",
-                              physics=dict(servo_gain=[0.002, 0.003])))
-  with pytest.raises(config.ConfigError, match="impl='warp' takes one physics point per cohort; this one has 2"):
-    co.Cohort.build(exp, co.expand(exp))
+def test_warp_sweeps_physics_inside_one_cohort():
+  """Each run of a servo-gain sweep steps exactly as a run of that gain alone would."""
+  swept = program.build(api.make_plan(config.from_dict(dict(WARP, physics=dict(servo_gain=[0.002, 0.004])))))
+  alone = program.build(api.make_plan(config.from_dict(dict(WARP, physics=dict(servo_gain=0.004)))))
+  a = program.host_saveable(swept, swept.advance(swept.init())[0])[0]
+  b = program.host_saveable(alone, alone.advance(alone.init())[0])[0]
+  np.testing.assert_allclose(a["physics"][2:], b["physics"], atol=1e-5)
+  np.testing.assert_array_equal(a["s"][2:], b["s"])
+  assert not np.allclose(a["physics"][:2], b["physics"], atol=1e-3)  # the other gain moved otherwise

@@ -1,1 +1,5 @@
-"""The engine: many learning chains in lockstep (cohorts), metrics, checkpoints."""
+"""The engine: many learning chains in lockstep on one accelerator.
+
+plan (static shapes) -> program (the compiled chunk, one factory) -> loop (host: chunks,
+checkpoints, progress) -> pimax.results. `api` has the entry points.
+"""

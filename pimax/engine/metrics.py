@@ -1,23 +1,27 @@
-"""Metrics of SPEC.md §5 as pure JAX functions (one run; the caller vmaps).
+"""The metrics of docs/method.md §5 as pure JAX functions (one run; the caller vmaps).
 
-Recorded-data PI is computed from the run's stored 30-bin sensor stream of
-its last `record_window` steps (uint8, 2 bytes per robot per step) by sorting
-instead of a 900 × 900 count table per robot (3.2 MB each in int32: five
-robots alone would use the 16 MB budget of a 5-10 run). The sum over a
-histogram's cells of n log n is accumulated along the sorted codes, element
-by element, as (j+1) log(j+1) − j log j for the j-th repeat of a code.
+Recorded-data PI is computed from the run's stored record_bins-bin sensor stream of its last
+`record_window` steps (uint8, 2 bytes per robot per step) by sorting instead of a 900 × 900
+count table per robot (3.2 MB each in int32: five robots alone would use the 16 MB budget of
+a 5-10 run). The sum over a histogram's cells of n log n is accumulated along the sorted
+codes, element by element, as (j+1) log(j+1) − j log j for the j-th repeat of a code.
+
+Its null breaks the pairing of X_t and X_{t+1} by circularly shifting the second stream: the
+marginals stay exactly those of the pairs, so only the joint entropy changes, and what the
+estimator reports on a shifted stream is its bias at this sample size and bin count.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.special import entr, xlogy
 
 LN2 = 0.6931471805599453
 
 
 def bin_index(x, b: int):
-  """Equal-width bins on [-1, 1]: clip(floor((x+1)/2 · b), 0, b-1) (SPEC §3)."""
+  """Equal-width bins on [-1, 1]: clip(floor((x+1)/2 · b), 0, b-1) (method §3)."""
   return jnp.clip(jnp.floor((x + 1.0) * 0.5 * b), 0, b - 1).astype(jnp.int32)
 
 
@@ -29,9 +33,8 @@ def bin_centre(i, b: int):
 def entropy_of_counts(counts):
   """Entropy in bits of a count vector (0 log 0 = 0); 0 for all-zero counts."""
   c = counts.astype(jnp.float32)
-  total = jnp.sum(c)
-  p = c / jnp.maximum(total, 1.0)
-  return -jnp.sum(jnp.where(p > 0, p * jnp.log2(jnp.where(p > 0, p, 1.0)), 0.0))
+  p = c / jnp.maximum(jnp.sum(c), 1.0)
+  return jnp.sum(entr(p)) / LN2
 
 
 def coverage_cell(pos, side: float, grid: int):
@@ -48,8 +51,7 @@ def _sorted_stats(codes):
   first = jnp.concatenate([jnp.ones((1,), bool), c[1:] != c[:-1]])
   start = jax.lax.cummax(jnp.where(first, i, 0))
   j = (i - start).astype(jnp.float32)
-  xlogx = lambda x: jnp.where(x > 0, x * jnp.log(jnp.maximum(x, 1.0)), 0.0)
-  return jnp.sum(xlogx(j + 1.0) - xlogx(j)), jnp.sum(first)
+  return jnp.sum(xlogy(j + 1.0, j + 1.0) - xlogy(j, j)), jnp.sum(first)
 
 
 def _entropy_sorted(codes):
@@ -76,12 +78,38 @@ def transfer_pi(x, size: int):
   return plug, mm
 
 
+def transfer_pi_null(x, size: int, shifts):
+  """Plug-in I(X_t; X_{t+1+tau}) in bits for each circular shift tau in ``shifts`` (n,) of
+  the second stream: the same estimator with the pairing broken. Returns (n,)."""
+  a, b = x[:-1].astype(jnp.int32), x[1:].astype(jnp.int32)
+  h_a, _ = _entropy_sorted(a)
+  h_b, _ = _entropy_sorted(b)  # a circular shift leaves b's histogram as it is
+  joint = lambda tau: _entropy_sorted(a * size + jnp.roll(b, tau))[0]
+  return h_a + h_b - jax.lax.map(joint, shifts)
+
+
+def _joint(stream, bins: int):
+  s = stream.astype(jnp.int32)
+  return s[:, 0::2] + bins * s[:, 1::2]  # (T, r): robot i's joint state (s_l, s_r)
+
+
 def recorded_pi(stream, bins: int):
   """Per-robot recorded-data PI of a (T, 2 r) uint8 stream of wheel bins.
 
   The joint state of robot i is (s_l, s_r) = stream[:, 2i] + bins · stream[:, 2i+1].
   Returns (plug_in, miller_madow), each (r,).
   """
-  s = stream.astype(jnp.int32)
-  joint = s[:, 0::2] + bins * s[:, 1::2]  # (T, r)
-  return jax.vmap(lambda x: transfer_pi(x, bins * bins), in_axes=1)(joint)
+  return jax.vmap(lambda x: transfer_pi(x, bins * bins), in_axes=1)(_joint(stream, bins))
+
+
+def recorded_pi_null(stream, bins: int, shifts):
+  """Per-robot plug-in recorded-data PI under circular shifts: (r, len(shifts))."""
+  return jax.vmap(lambda x: transfer_pi_null(x, bins * bins, shifts), in_axes=1)(_joint(stream, bins))
+
+
+def null_shifts(key, n_shifts: int, length: int):
+  """``n_shifts`` circular offsets drawn uniformly from the middle 80 % of a stream of
+  ``length`` pairs (far from 0, where a shifted stream would still be paired)."""
+  lo = max(1, length // 10)
+  hi = max(lo + 1, length - length // 10)
+  return jax.random.randint(key, (n_shifts,), lo, hi)

@@ -1,1 +1,1 @@
-"""Reports: figures, tables and tested findings from a results directory."""
+"""Reports: figures, tables and tested findings from results directories; an animation."""

@@ -1,372 +1,226 @@
-"""`pimax report DIR`: figures, a study-like table and the four findings of SPEC §6, tested.
+"""`pimax report DIR`: figures, a table in the study's layout and its findings, tested.
 
-Reads DIR/{config.json, summary.csv, cohort_*.npz}, DIR/analysis/ (from `pimax analyze`) if
-present, and an incremental experiment's directory if given. Writes DIR/figures/*.png,
+Everything comes from `pimax.results.load`: the configurations from the typed config (not
+from label strings, so an experiment of 3 or 8 bins gets its findings too), time from its
+control period, bounds from its bins, the wheel lag of every physics point from config.json.
+Reads DIR's analysis run if there is one, an incremental experiment's directory (finding 4)
+and an upscaling branch with its from-scratch comparison if given. Writes DIR/figures/*.png,
 DIR/report.md and DIR/findings.json.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import pathlib
 
 import numpy as np
 
-from pimax import maps
-from pimax.engine import metrics as M
-from pimax.report import stats
+from pimax import results as R
+from pimax.report import figures, stats
 
-CONTROL_DT_MIN = 0.1 / 60  # one control step in simulated minutes
 ALPHA = 0.05
 
 
-def _plt():
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-  return plt
+def _mean_pi(c: R.CohortResult):
+  """(first, final) logged intrinsic PI per run, the mean over its controllers."""
+  pi = c.arrays()["intrinsic_pi"].mean(-1)
+  return pi[:, 0], pi[:, -1]
 
 
-def load(d: pathlib.Path):
-  d = pathlib.Path(d)
-  cfg = json.loads((d / "config.json").read_text())
-  with open(d / "summary.csv") as f:
-    rows = list(csv.DictReader(f))
-  cohorts = []
-  for i in range(len(cfg["layout"]["cohorts"])):
-    with np.load(d / f"cohort_{i}.npz") as z:
-      cohorts.append({k: z[k] for k in z.files})
-  return cfg, rows, cohorts
+def _finding(name, test, held, statistic=None, p_value=None, ci=None, summary="", **detail):
+  return dict(finding=name, test=test, held=bool(held), statistic=statistic, p_value=p_value, ci=ci,
+              summary=summary, detail=detail)
 
 
-def _num(rows, key):
-  return np.array([float(r[key]) if r.get(key, "") not in ("", None) else np.nan for r in rows])
+def _fmt_p(p) -> str:
+  return "n/a" if p is None or not np.isfinite(p) else (f"{p:.2g}" if p >= 1e-4 else "< 1e-4")
 
 
-def _label(cfg, i):
-  return cfg["layout"]["cohorts"][i]["label"]
-
-
-# ----------------------------------------------------------------------------- figures
-
-
-def fig_pi(path, cfg, cohorts):
-  plt = _plt()
-  n = len(cohorts)
-  cols = min(n, 3)
-  rws = -(-n // cols)
-  fig, axes = plt.subplots(rws, cols, figsize=(4.2 * cols, 3.2 * rws), squeeze=False, constrained_layout=True)
-  for i, z in enumerate(cohorts):
-    ax = axes[i // cols][i % cols]
-    t = z["log_step"] * CONTROL_DT_MIN
-    pi = z["intrinsic_pi"]  # (runs, L, C)
-    mean = pi.mean(-1)
-    ax.plot(t, pi[0], color="0.7", lw=0.6)
-    ax.plot(t, np.nanmedian(mean, 0), color="k", lw=1.5)
-    if len(mean) > 1:
-      ax.fill_between(t, np.nanpercentile(mean, 10, 0), np.nanpercentile(mean, 90, 0), color="k", alpha=0.15)
-    bound = math.log2(z["alpha"].shape[-2])
-    ax.axhline(bound, color="tab:red", ls="--", lw=0.8)
-    ax.set(title=f"{_label(cfg, i)} ({len(mean)} seeds)", xlabel="simulated minutes", ylabel="intrinsic PI [bits]",
-           ylim=(0, bound * 1.05))
-    early = t <= 5.0
-    if early.sum() >= 2:
-      ins = ax.inset_axes([0.55, 0.12, 0.4, 0.35])
-      ins.plot(t[early], pi[0][early], color="0.7", lw=0.6)
-      ins.plot(t[early], np.nanmedian(mean, 0)[early], color="k")
-      ins.set_title("first 5 min", fontsize=7)
-      ins.tick_params(labelsize=6)
-  for j in range(n, rws * cols):
-    axes[j // cols][j % cols].axis("off")
-  fig.suptitle("Intrinsic PI: black median over seeds of the mean over controllers (band 10-90 %), "
-               "grey each controller of seed " + str(int(cohorts[0]["seed"][0])), fontsize=8)
-  fig.savefig(path, dpi=110)
-  plt.close(fig)
-
-
-def fig_trajectories(path, cfg, cohorts):
-  plt = _plt()
-  side = cfg["experiment"]["physics"].get("arena_side", 8.0)
-  side = side[0] if isinstance(side, list) else side
-  n = len(cohorts)
-  cols = min(n, 3)
-  rws = -(-n // cols)
-  m, steps = cfg["experiment"]["metrics"], cfg["experiment"]["steps"]
-  head_min = min(m["traj_head"], steps) * CONTROL_DT_MIN
-  tail_min = min(m["traj_tail"], steps) * CONTROL_DT_MIN
-  fig, axes = plt.subplots(rws, cols, figsize=(3.4 * cols, 3.4 * rws), squeeze=False, constrained_layout=True)
-  for j in range(n, rws * cols):
-    axes[j // cols][j % cols].axis("off")
-  for i, z in enumerate(cohorts):
-    ax = axes[i // cols][i % cols]
-    ax.plot(*z["traj_head"][0].T, color="0.6", lw=0.6, label=f"first {head_min:.0f} min")
-    ax.plot(*z["traj_tail"][0].T, color="k", lw=0.6, label=f"last {tail_min:.0f} min")
-    ax.set(xlim=(-side / 2, side / 2), ylim=(-side / 2, side / 2), aspect="equal",
-           title=f"{_label(cfg, i)}, seed {int(z['seed'][0])}")
-    ax.tick_params(labelsize=6)
-  axes[0][0].legend(fontsize=6, loc="upper left")
-  fig.savefig(path, dpi=110)
-  plt.close(fig)
-
-
-def fig_coverage(path_total, path_window, cfg, cohorts):
-  plt = _plt()
-  fig, ax = plt.subplots(figsize=(5.5, 3.4), constrained_layout=True)
-  for i, z in enumerate(cohorts):
-    ax.plot(z["log_step"] * CONTROL_DT_MIN, np.nanmedian(z["coverage_entropy"], 0), label=_label(cfg, i))
-  ax.axhline(math.log2(cfg["experiment"]["metrics"]["coverage_grid"] ** 2), color="0.5", ls="--", lw=0.8)
-  ax.set(xlabel="simulated minutes", ylabel="coverage entropy [bits]", title="coverage entropy (median over seeds)")
-  ax.legend(fontsize=7)
-  fig.savefig(path_total, dpi=110)
-  plt.close(fig)
-  fig, ax = plt.subplots(figsize=(5.5, 3.4), constrained_layout=True)
-  w = cfg["experiment"]["metrics"]["coverage_window"]
-  for i, z in enumerate(cohorts):
-    y = np.nanmedian(z["windowed_coverage"], 0)
-    k = max(1, min(10, len(y) // 5))
-    smooth = np.convolve(y, np.ones(k) / k, mode="valid")
-    x = (np.arange(len(smooth)) + k) * w * CONTROL_DT_MIN
-    ax.plot(x, smooth, label=_label(cfg, i))
-  ax.set(xlabel="simulated minutes", ylabel="windowed coverage entropy [bits]",
-         title=f"coverage entropy per {w}-step window (median over seeds, moving mean)")
-  ax.legend(fontsize=7)
-  fig.savefig(path_window, dpi=110)
-  plt.close(fig)
-
-
-def fig_policies(path, cfg, cohorts):
-  plt = _plt()
-  n = len(cohorts)
-  fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 5.6), squeeze=False, constrained_layout=True,
-                           gridspec_kw=dict(height_ratios=[3, 1]))
-  for i, z in enumerate(cohorts):
-    alpha, p = z["alpha"][0, 0], z["p"][0, 0]  # seed 0, controller 0
-    S = alpha.shape[0]
-    ax = axes[0][i]
-    im = ax.imshow(alpha, vmin=0, vmax=1, cmap="viridis", origin="lower")
-    if S <= 8:
-      centres = [f"{M.bin_centre(k, S):.2f}" for k in range(S)]
-      ax.set_xticks(range(S), centres, fontsize=6, rotation=45)
-      ax.set_yticks(range(S), centres, fontsize=6)
-    ax.set(title=f"{_label(cfg, i)}: alpha(a|s)", xlabel="action (bin centre)", ylabel="sensor (bin centre)")
-    axes[1][i].bar(range(S), p, color="tab:blue")
-    axes[1][i].set(xlabel="sensor state s", ylabel="p(s)")
-  fig.colorbar(im, ax=axes[0].tolist(), shrink=0.6)
-  fig.suptitle("final policy and sensor distribution, seed 0, controller 0", fontsize=8)
-  fig.savefig(path, dpi=110)
-  plt.close(fig)
-
-
-def fig_transients(path, cfg, analysis, steps: int = 150):
-  plt = _plt()
-  n = len(analysis)
-  fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), squeeze=False, constrained_layout=True)
-  for ax, (i, z) in zip(axes[:, 0], enumerate(analysis)):
-    r = z["sensors"].shape[-1] // 2
-    c = r // 2  # centre robot
-    sens = z["sensors"][0, :steps, 2 * c:2 * c + 2]
-    acts = z["actions"][0, :steps]
-    S = z["alpha"].shape[-2]
-    if acts.shape[-1] == 2 * r:  # split: one action per wheel
-      wheel_bins = acts[:, 2 * c:2 * c + 2]
-      bb = S
-    else:  # combined: a = a_l + b a_r
-      bb = int(round(math.sqrt(S)))
-      wheel_bins = np.stack(maps.split_index(acts[:, c], bb), -1)
-    cmd = M.bin_centre(np.asarray(wheel_bins, float), bb)
-    t = np.arange(len(sens)) * 0.1
-    ax.bar(t - 0.025, cmd[:, 0], width=0.05, color="tab:blue", alpha=0.5, label="left command")
-    ax.bar(t + 0.025, cmd[:, 1], width=0.05, color="tab:orange", alpha=0.5, label="right command")
-    ax.plot(t, sens[:, 0], color="tab:blue", lw=1, label="left sensor")
-    ax.plot(t, sens[:, 1], color="tab:orange", lw=1, label="right sensor")
-    ax.set(ylim=(-1.05, 1.05), ylabel=_label(cfg, i), xlabel="seconds (analysis run, learning frozen)")
-  axes[0][0].legend(fontsize=6, ncol=4, loc="upper right")
-  fig.savefig(path, dpi=110)
-  plt.close(fig)
-
-
-def fig_sweep(path, rows, key, xlabel, log=False):
-  plt = _plt()
-  fig, axes = plt.subplots(1, 2, figsize=(9, 3.3), constrained_layout=True)
-  for control in sorted({r["control"] for r in rows}):
-    sub = [r for r in rows if r["control"] == control]
-    xs = sorted({float(r[key]) for r in sub})
-    for ax, metric, ylabel in ((axes[0], "intrinsic_pi_final", "final intrinsic PI [bits]"),
-                               (axes[1], "windowed_coverage_mean", "windowed coverage entropy [bits]")):
-      ys = [[float(r[metric]) for r in sub if float(r[key]) == x] for x in xs]
-      med = [np.nanmedian(y) for y in ys]
-      lo = [np.nanpercentile(y, 25) for y in ys]
-      hi = [np.nanpercentile(y, 75) for y in ys]
-      ax.errorbar(xs, med, yerr=[np.subtract(med, lo), np.subtract(hi, med)], marker="o", capsize=3, label=control)
-      ax.set(xlabel=xlabel, ylabel=ylabel)
-      if log:
-        ax.set_xscale("log")
-  axes[0].legend(fontsize=7)
-  fig.savefig(path, dpi=110)
-  plt.close(fig)
-
-
-def fig_seeds(path_hist, path_ci, rows):
-  plt = _plt()
-  pi = _num(rows, "intrinsic_pi_final")
-  pi = pi[np.isfinite(pi)]
-  fig, ax = plt.subplots(figsize=(5, 3.2), constrained_layout=True)
-  ax.hist(pi, bins=30, color="0.4")
-  ax.set(xlabel="final intrinsic PI [bits]", ylabel="runs", title=f"{len(pi)} seeds")
-  fig.savefig(path_hist, dpi=110)
-  plt.close(fig)
-  ns = np.unique(np.geomspace(4, len(pi), 12).astype(int))
-  half = [stats.mean_ci(pi[:n])[1] for n in ns]
-  fig, ax = plt.subplots(figsize=(5, 3.2), constrained_layout=True)
-  ax.loglog(ns, half, marker="o", label="95 % CI half-width of the mean")
-  ax.loglog(ns, half[0] * np.sqrt(ns[0] / ns), ls="--", color="0.5", label="1/sqrt(n)")
-  ax.set(xlabel="seeds", ylabel="bits")
-  ax.legend(fontsize=7)
-  fig.savefig(path_ci, dpi=110)
-  plt.close(fig)
-
-
-# ----------------------------------------------------------------------------- findings
-
-
-def findings(rows, cohorts, cfg, incremental_rows=None) -> list[dict]:
+def findings(res: R.Results, incremental: R.Results | None = None) -> list[dict]:
   out = []
-  by = lambda label: [r for r in rows if r["label"] == label]
-  # 1. The rule raises intrinsic PI in every configuration: final > first logged value over seeds.
-  ps = []
-  for i, z in enumerate(cohorts):
-    mean = z["intrinsic_pi"].mean(-1)
-    ps.append((_label(cfg, i), *stats.mann_whitney_greater(mean[:, -1], mean[:, 0])))
-  worst = max(ps, key=lambda x: x[2] if np.isfinite(x[2]) else 1.0)
-  out.append(dict(finding="1: the rule raises the intrinsic PI in every configuration",
-                  test="one-sided Mann-Whitney U per configuration, final vs first logged PI over seeds; "
-                       f"held if every p < {ALPHA}", held=bool(all(p < ALPHA for _, _, p in ps)),
-                  statistic=worst[1], p_value=worst[2], detail={lab: p for lab, _, p in ps}))
-  # 2. 1-2 gets close to its bound.
-  r12 = by("1-2")
-  if r12:
-    frac = _num(r12, "intrinsic_pi_final") / _num(r12, "intrinsic_pi_bound")
-    lo, hi = stats.bootstrap_ci(frac)
-    boot_p = float(np.mean(_boot_means(frac) < 0.9))
-    out.append(dict(finding="2: the single robot with split control (1-2) gets close to its bound log2 4",
-                    test="bootstrap 95 % CI of the mean final PI / bound over seeds; held if the lower end >= 0.9",
-                    held=bool(lo >= 0.9), statistic=float(np.nanmean(frac)), p_value=boot_p, ci=[lo, hi]))
-  # 3. Split beats combined; longer split chains explore better than a single robot.
-  for a, b in (("1-2", "1-1"), ("3-6", "3-3"), ("5-10", "5-5"), ("3-6", "1-2"), ("5-10", "1-2")):
-    if by(a) and by(b):
-      u, p = stats.mann_whitney_greater(_num(by(a), "windowed_coverage_mean"), _num(by(b), "windowed_coverage_mean"))
-      out.append(dict(finding=f"3: {a} explores more than {b} (windowed coverage entropy)",
-                      test=f"one-sided Mann-Whitney U over seeds; held if p < {ALPHA}", held=bool(p < ALPHA),
-                      statistic=u, p_value=p))
-  # 4. Combined seeded from split hardly moves, with PI about twice the split value.
-  if incremental_rows:
-    l2 = _num(incremental_rows, "l2_from_seed")
-    fresh = [r for r in rows if r["label"] == "1-1"]
-    moved = np.array([np.nan])
-    if fresh:
-      i11 = [i for i in range(len(cohorts)) if _label(cfg, i) == "1-1"][0]
-      a = cohorts[i11]["alpha"]  # (runs, C, S, A)
-      moved = np.linalg.norm((a - 1.0 / a.shape[-1]).reshape(a.shape[0], a.shape[1], -1), axis=-1).mean(-1)
-    u, p = stats.mann_whitney_greater(moved, l2)
-    out.append(dict(finding="4a: a combined controller seeded from two learned split ones hardly moves",
-                    test="one-sided Mann-Whitney U: L2 distance a fresh 1-1 policy moved from uniform > the "
-                         f"distance the seeded one moved from its seed; held if p < {ALPHA}",
-                    held=bool(p < ALPHA), statistic=u, p_value=p,
-                    detail=dict(seeded_l2_median=float(np.nanmedian(l2)), fresh_l2_median=float(np.nanmedian(moved)))))
-    split_pi = {int(r["seed"]): float(r["intrinsic_pi_final"]) for r in r12}
-    ratio = np.array([float(r["intrinsic_pi_final"]) / split_pi.get(int(r["seed"]), np.nan) for r in incremental_rows])
-    lo, hi = stats.bootstrap_ci(ratio)
-    out.append(dict(finding="4b: ... and its PI is about twice the split value",
-                    test="bootstrap 95 % CI of mean(PI combined / PI of the split controller, same seed); "
-                         "held if the CI lies within [1.5, 2.5]", held=bool(1.5 <= lo and hi <= 2.5),
-                    statistic=float(np.nanmean(ratio)), p_value=float(np.mean(np.abs(_boot_means(ratio) - 2) > 0.5)),
-                    ci=[lo, hi]))
+  sfx = lambda b: "" if len(res.exp.bins) == 1 else f" (bins {b})"
+  for b in res.exp.bins:
+    cohorts = [c for c in res.cohorts if c.spec.bins == b]
+    # 1. The rule raises intrinsic PI in every configuration: final > first logged value over seeds.
+    tests = {c.label: stats.mann_whitney_greater(*_mean_pi(c)[::-1]) for c in cohorts}
+    worst = max(tests.items(), key=lambda kv: kv[1][1] if np.isfinite(kv[1][1]) else 1.0)
+    out.append(_finding(
+        f"1: the rule raises the intrinsic PI in every configuration{sfx(b)}",
+        f"one-sided Mann-Whitney U per configuration, final vs first logged PI over seeds; held if every p < {ALPHA}",
+        all(p < ALPHA for _, p in tests.values()), statistic=worst[1][0], p_value=worst[1][1],
+        summary=f"largest p {_fmt_p(worst[1][1])} ({worst[0]})", p_by_config={k: v[1] for k, v in tests.items()}))
+    # 2. 1-2 gets close to its bound.
+    single = res.cohort(1, "split", b)
+    if single is not None:
+      frac = R.finite(single.rows, "intrinsic_pi_final") / math.log2(b)
+      lo, hi = stats.bootstrap_ci(frac)
+      t, p = stats.t_greater(frac, 0.9)
+      out.append(_finding(
+          f"2: the single robot with split control ({single.label}) gets close to its bound log2 {b}",
+          "mean final PI / bound over seeds: held if the lower end of its 95 % bootstrap CI >= 0.9 "
+          "(p: one-sided t test of mean > 0.9)", lo >= 0.9, statistic=float(np.nanmean(frac)), p_value=p,
+          ci=[lo, hi], summary=f"{np.nanmean(frac):.1%} of the bound, 95 % CI [{lo:.1%}, {hi:.1%}]"))
+    # 3. Split beats combined; longer split chains explore better than a single robot.
+    pairs = [((r, "split"), (r, "combined")) for r in res.exp.robots]
+    pairs += [((r, "split"), (1, "split")) for r in res.exp.robots if r > 1]
+    for (ra, ca), (rb, cb) in pairs:
+      a, bb = res.cohort(ra, ca, b), res.cohort(rb, cb, b)
+      if a is None or bb is None:
+        continue
+      u, p = stats.mann_whitney_greater(R.finite(a.rows, "windowed_coverage_mean"),
+                                        R.finite(bb.rows, "windowed_coverage_mean"))
+      out.append(_finding(
+          f"3: {a.label} explores more than {bb.label} (windowed coverage entropy)",
+          f"one-sided Mann-Whitney U over seeds; held if p < {ALPHA}", p < ALPHA, statistic=u, p_value=p,
+          summary=f"medians {np.nanmedian(R.finite(a.rows, 'windowed_coverage_mean')):.2f} vs "
+                  f"{np.nanmedian(R.finite(bb.rows, 'windowed_coverage_mean')):.2f} bits, p {_fmt_p(p)}"))
+  if incremental is not None:
+    out += _finding_4(res, incremental)
   return out
 
 
-def _boot_means(x, n_boot=10_000, seed=0):
-  x = np.asarray(x, float)
-  x = x[np.isfinite(x)]
-  if len(x) == 0:
-    return np.array([np.nan])
-  rng = np.random.default_rng(seed)
-  return x[rng.integers(0, len(x), (n_boot, len(x)))].mean(1)
+def _finding_4(res: R.Results, inc: R.Results) -> list[dict]:
+  """4: a combined controller seeded from two learned split ones hardly moves, with PI about
+  twice the split value."""
+  out = []
+  for seeded in (c for c in inc.cohorts if c.spec.control == "combined"):
+    b = seeded.spec.bins
+    fresh, split = res.cohort(seeded.spec.robots, "combined", b), res.cohort(seeded.spec.robots, "split", b)
+    l2 = R.finite(seeded.rows, "l2_from_seed")
+    moved = np.array([np.nan])
+    if fresh is not None:
+      a = fresh.arrays()["alpha"]  # (runs, C, S, A)
+      moved = np.linalg.norm((a - 1.0 / a.shape[-1]).reshape(a.shape[0], a.shape[1], -1), axis=-1).mean(-1)
+    u, p = stats.mann_whitney_greater(moved, l2)
+    out.append(_finding(
+        f"4a: a combined controller ({seeded.label}) seeded from two learned split ones hardly moves",
+        "one-sided Mann-Whitney U: the L2 distance a fresh policy moved from uniform > the distance the seeded one "
+        f"moved from its seed; held if p < {ALPHA}", p < ALPHA, statistic=u, p_value=p,
+        summary=f"median L2 moved: seeded {np.nanmedian(l2):.3f}, fresh {np.nanmedian(moved):.3f}, p {_fmt_p(p)}",
+        seeded_l2_median=float(np.nanmedian(l2)), fresh_l2_median=float(np.nanmedian(moved))))
+    if split is None:
+      continue
+    split_pi = {int(r["seed"]): float(r["intrinsic_pi_final"]) for r in split.rows}
+    ratio = np.array([float(r["intrinsic_pi_final"]) / split_pi.get(int(r["seed"]), np.nan) for r in seeded.rows])
+    lo, hi = stats.bootstrap_ci(ratio)
+    mean, p = stats.tost_one(ratio, 1.5, 2.5)
+    out.append(_finding(
+        f"4b: ... and its PI is about twice the split value ({seeded.label} / {split.label})",
+        "mean of PI(seeded combined) / PI(its split controller, same seed): held if its 95 % bootstrap CI lies "
+        "within [1.5, 2.5] (p: two one-sided t tests against 1.5 and 2.5)", 1.5 <= lo and hi <= 2.5,
+        statistic=mean, p_value=p, ci=[lo, hi], summary=f"ratio {mean:.2f}, 95 % CI [{lo:.2f}, {hi:.2f}]"))
+  return out
 
 
-# ----------------------------------------------------------------------------- the report
+def upscaling(upscaled: R.Results, scratch: R.Results) -> list[dict]:
+  """Bin upscaling (proposed in the study, never run there): runs of 2b bins seeded from
+  learned b-bin runs against 2b bins from scratch, at equal total control steps."""
+  parent = upscaled.parent or {}
+  out = []
+  for c in upscaled.cohorts:
+    s = scratch.cohort(c.spec.robots, c.spec.control, c.spec.bins)
+    if s is None:
+      continue
+    total_up = (parent.get("step") or 0) + upscaled.exp.steps
+    for key, what in (("intrinsic_pi_final", "final intrinsic PI"), ("recorded_pi_mm", "recorded PI (MM)"),
+                      ("windowed_coverage_mean", "windowed coverage")):
+      x, y = R.finite(c.rows, key), R.finite(s.rows, key)
+      _, p_greater = stats.mann_whitney_greater(x, y)
+      _, p_less = stats.mann_whitney_greater(y, x)
+      p = min(1.0, 2 * min(p_greater, p_less))
+      out.append(_finding(
+          f"U: {c.label} upscaled from {c.spec.bins // 2} bins vs from scratch: {what}",
+          f"two-sided Mann-Whitney U over seeds, {total_up:,} vs {scratch.exp.steps:,} total control steps; "
+          f"'held' means the upscaled runs are higher at p < {ALPHA}", p < ALPHA and np.nanmedian(x) > np.nanmedian(y),
+          p_value=p, summary=f"medians {np.nanmedian(x):.3f} vs {np.nanmedian(y):.3f}, p {_fmt_p(p)}",
+          total_steps_upscaled=total_up, total_steps_scratch=scratch.exp.steps))
+  return out
 
 
-def table(rows, cfg) -> str:
-  lines = ["| config | runs | intrinsic PI [bits] | % of bound | recorded PI [bits] | % of log2 900 | recorded PI, Miller-Madow | windowed coverage [bits] |",
-           "|---|---|---|---|---|---|---|---|"]
-  for label in dict.fromkeys(r["label"] for r in rows):
-    sub = [r for r in rows if r["label"] == label]
-    pi, bound = _num(sub, "intrinsic_pi_final"), _num(sub, "intrinsic_pi_bound")
-    rec, mm, wc = _num(sub, "recorded_pi"), _num(sub, "recorded_pi_mm"), _num(sub, "windowed_coverage_mean")
-    f = lambda x: f"{np.nanmean(x):.3f} ± {np.nanstd(x, ddof=1) if np.isfinite(x).sum() > 1 else 0:.3f}"
-    lines.append(f"| {label} | {len(sub)} | {f(pi)} | {100 * np.nanmean(pi / bound):.1f} | {f(rec)} | "
-                 f"{100 * np.nanmean(rec) / math.log2(900):.1f} | {f(mm)} | {f(wc)} |")
+def table(res: R.Results) -> str:
+  """Final values per configuration, in the study's layout, over seeds."""
+  rb = res.exp.metrics.record_bins
+  lines = ["| config | seeds | intrinsic PI [bits] | 95 % CI | % of bound | recorded PI [bits] | Miller-Madow | "
+           f"null | recorded − null | % of log2 {rb * rb} | windowed coverage [bits] |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+  for c in res.cohorts:
+    pi, bound = R.finite(c.rows, "intrinsic_pi_final"), R.finite(c.rows, "intrinsic_pi_bound")
+    rec, mm, null = (R.finite(c.rows, k) for k in ("recorded_pi", "recorded_pi_mm", "recorded_pi_null"))
+    wc = R.finite(c.rows, "windowed_coverage_mean")
+    lo, hi = stats.bootstrap_ci(pi)
+    lines.append(f"| {c.label} | {np.isfinite(pi).sum()} | {stats.mean_sd(pi)} | [{lo:.3f}, {hi:.3f}] | "
+                 f"{100 * np.nanmean(pi / bound):.1f} | {stats.mean_sd(rec)} | {stats.mean_sd(mm)} | "
+                 f"{stats.mean_sd(null)} | {stats.mean_sd(mm - null)} | {100 * np.nanmean(rec) / math.log2(rb * rb):.1f} | "
+                 f"{stats.mean_sd(wc)} |")
   return "\n".join(lines)
 
 
-def report(d: pathlib.Path, incremental: pathlib.Path | None = None) -> dict:
-  d = pathlib.Path(d)
-  cfg, rows, cohorts = load(d)
-  figs = d / "figures"
+def _lags(res: R.Results) -> None:
+  """Adds each row's wheel lag (from config.json's physics points) as a 'wheel_lag' column."""
+  axes = res.exp.physics_axes()
+  points = res.exp.physics_points()
+  for r in res.rows:
+    want = {k: r[f"physics.{k}"] for k in axes}
+    i = next(i for i, p in enumerate(points) if all(np.isclose(float(p[k]), float(v)) for k, v in want.items()))
+    r["wheel_lag"] = res.meta["physics"][i]["wheel_lag"]
+
+
+def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: pathlib.Path | None = None,
+           scratch: pathlib.Path | None = None) -> dict:
+  res = R.load(d)
+  inc = R.load(incremental) if incremental else None
+  up = R.load(upscaled) if upscaled else None
+  scr = R.load(scratch) if scratch else None
+  figs = res.dir / "figures"
   figs.mkdir(exist_ok=True)
   made = []
 
-  def fig(name, fn, *a, **kw):
-    fn(figs / name, *a, **kw)
+  def fig(name, fn, *a):
+    fn(*a)
     made.append(name)
 
-  fig("intrinsic_pi.png", fig_pi, cfg, cohorts)
-  fig("trajectories.png", fig_trajectories, cfg, cohorts)
-  fig_coverage(figs / "coverage_entropy.png", figs / "windowed_coverage.png", cfg, cohorts)
+  fig("intrinsic_pi.png", figures.intrinsic_pi, figs / "intrinsic_pi.png", res)
+  fig("trajectories.png", figures.trajectories, figs / "trajectories.png", res)
+  figures.coverage(figs / "coverage_entropy.png", figs / "windowed_coverage.png", res)
   made += ["coverage_entropy.png", "windowed_coverage.png"]
-  fig("policies.png", fig_policies, cfg, cohorts)
-  if (d / "analysis" / "summary.csv").is_file():
-    acfg, _, analysis = load(d / "analysis")
-    if "sensors" in analysis[0] and "actions" in analysis[0]:
-      fig("transients.png", fig_transients, acfg, analysis)
-  exp = cfg["experiment"]
-  if len(exp["bins"]) > 1:
-    fig("sweep_bins.png", fig_sweep, rows, "bins", "bins per sensor / action", log=True)
-  if len(exp["robots"]) > 2:
-    fig("sweep_chain_length.png", fig_sweep, rows, "robots", "robots in the chain")
-  swept = [k for k, v in exp["physics"].items() if isinstance(v, list)]
-  for key in swept:
-    fig(f"sweep_{key}.png", fig_sweep, rows, f"physics.{key}", key)
-  if swept:  # every embodiment as the wheel lag it makes (MuJoCo C step response)
-    from pimax.world import chain, probe
-    fixed = {k: v for k, v in exp["physics"].items() if not isinstance(v, list)}
-    lags = {}
-    for r in rows:
-      point = dict(fixed, **{k: type(exp["physics"][k][0])(float(r[f"physics.{k}"])) for k in swept})
-      key = tuple(sorted(point.items()))
-      if key not in lags:
-        lags[key] = probe.lag_and_slip(chain.ChainParams(**point))[0]
-      r["wheel_lag"] = lags[key]
-    fig("sweep_wheel_lag.png", fig_sweep, rows, "wheel_lag", "fraction of a command step covered in 0.1 s")
-  n_seeds = exp["seeds"] if isinstance(exp["seeds"], int) else len(exp["seeds"])
-  if n_seeds >= 64:
-    fig_seeds(figs / "seeds_pi_hist.png", figs / "seeds_ci.png", rows)
+  fig("policies.png", figures.policies, figs / "policies.png", res)
+  fig("recorded_pi.png", figures.recorded_pi, figs / "recorded_pi.png", res)
+  analysis = res.analysis()
+  if analysis is not None:
+    fig("transients.png", figures.transients, figs / "transients.png", analysis)
+  rows = [dict(r) for r in res.rows]
+  if len(res.exp.bins) > 1:
+    fig("sweep_bins.png", figures.sweep, figs / "sweep_bins.png", rows, "bins", "bins per sensor and action", True)
+  if len(res.exp.robots) > 2:
+    fig("sweep_chain_length.png", figures.sweep, figs / "sweep_chain_length.png", rows, "robots", "robots in the chain")
+  for key, values in res.swept.items():
+    fig(f"sweep_{key}.png", figures.sweep, figs / f"sweep_{key}.png", rows, key, key)
+  if res.exp.physics_axes():
+    _lags(res)
+    fig("sweep_wheel_lag.png", figures.sweep, figs / "sweep_wheel_lag.png", list(res.rows), "wheel_lag",
+        "fraction of a command step a wheel covers in one control period")
+  if len(res.exp.seed_list) >= 64:
+    figures.seeds(figs / "seeds_pi_hist.png", figs / "seeds_ci.png", res.rows)
     made += ["seeds_pi_hist.png", "seeds_ci.png"]
-  inc_rows = load(incremental)[1] if incremental else None
-  found = findings(rows, cohorts, cfg, inc_rows)
-  (d / "findings.json").write_text(json.dumps(found, indent=2))
-  steps = exp["steps"]
-  md = [f"# {exp['name']}: report", "",
-        f"{len(rows)} runs, {steps:,} control steps each ({steps * 0.1 / 3600:.2f} simulated hours), "
-        f"layout {cfg['layout']['backend']} × {cfg['layout']['device_count']}. "
-        f"{sum(r['status'] == 'failed' for r in rows)} run(s) failed.", "",
-        "## Final values (mean ± sd over seeds)", "", table(rows, cfg), "", "## Findings (SPEC §6)", "",
-        "| finding | test | held | statistic | p |", "|---|---|---|---|---|"]
+  found = findings(res, inc)
+  if up is not None and scr is not None:
+    found += upscaling(up, scr)
+  (res.dir / "findings.json").write_text(json.dumps(found, indent=2))
+  steps, dt = res.exp.steps, res.control_dt
+  layout = res.layout
+  md = [f"# {res.exp.name}: report", "",
+        f"{len(res.rows)} runs, {steps:,} control steps each ({steps * dt / 3600:.2f} simulated hours at "
+        f"{dt:g} s per control step), layout {layout['backend']} × {layout['device_count']} ({layout['impl']}), "
+        f"{res.meta['software']['device']}. {sum(r['status'] == 'failed' for r in res.rows)} run(s) failed.", "",
+        "## Final values (mean ± sd over seeds; CI: 95 % bootstrap of the mean)", "", table(res), "",
+        "Recorded PI: plug-in and Miller–Madow I(X_t; X_t+1) per robot over the last "
+        f"{min(res.exp.metrics.record_window, steps):,} steps; null: the plug-in estimate with the pairing "
+        f"broken ({res.exp.metrics.null_shifts} circular shifts), i.e. the estimator's bias.", "",
+        "## Findings", "", "| finding | test | held | result | p |", "|---|---|---|---|---|"]
   for f in found:
-    md.append(f"| {f['finding']} | {f['test']} | {'**held**' if f['held'] else 'not held'} | "
-              f"{f['statistic']:.4g} | {f['p_value']:.3g} |")
+    md.append(f"| {f['finding']} | {f['test']} | {'**held**' if f['held'] else 'not held'} | {f['summary']} | "
+              f"{_fmt_p(f['p_value'])} |")
   md += ["", "## Figures", ""] + [f"![{m}](figures/{m})" for m in made]
-  (d / "report.md").write_text("\n".join(md) + "\n")
+  (res.dir / "report.md").write_text("\n".join(md) + "\n")
   return dict(figures=made, findings=found)

@@ -1,7 +1,7 @@
-"""Statistics for the findings: one-sided Mann–Whitney U and bootstrap intervals (NumPy only).
+"""Statistics of the findings, over seeds: scipy.stats does the work.
 
-`mann_whitney_greater` is the large-sample test with tie and continuity corrections (what
-scipy.stats.mannwhitneyu computes with method="asymptotic"); the tests compare the two.
+Every test drops non-finite values (failed runs) first. p-values are p-values; confidence
+intervals are reported beside them, never in their place.
 """
 
 from __future__ import annotations
@@ -9,59 +9,82 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.stats
 
 
-def _rank(values: np.ndarray) -> np.ndarray:
-  """Average ranks (1-based) with ties sharing their mean rank."""
-  order = np.argsort(values, kind="mergesort")
-  ranks = np.empty(len(values))
-  sorted_v = values[order]
-  i = 0
-  while i < len(values):
-    j = i
-    while j + 1 < len(values) and sorted_v[j + 1] == sorted_v[i]:
-      j += 1
-    ranks[order[i:j + 1]] = (i + j) / 2 + 1
-    i = j + 1
-  return ranks
+def _finite(x) -> np.ndarray:
+  x = np.asarray(x, float)
+  return x[np.isfinite(x)]
 
 
 def mann_whitney_greater(x, y) -> tuple[float, float]:
-  """One-sided test that x tends to be larger than y. Returns (U of x, p value)."""
-  x, y = np.asarray(x, float), np.asarray(y, float)
-  x, y = x[np.isfinite(x)], y[np.isfinite(y)]
-  n1, n2 = len(x), len(y)
-  if n1 == 0 or n2 == 0:
-    return float("nan"), float("nan")
-  both = np.concatenate([x, y])
-  ranks = _rank(both)
-  u = ranks[:n1].sum() - n1 * (n1 + 1) / 2
-  _, counts = np.unique(both, return_counts=True)
-  n = n1 + n2
-  var = n1 * n2 / 12 * ((n + 1) - (counts**3 - counts).sum() / (n * (n - 1)))
-  if var <= 0:
-    return float(u), 1.0 if u <= n1 * n2 / 2 else 0.0
-  z = (u - n1 * n2 / 2 - 0.5) / math.sqrt(var)
-  return float(u), float(0.5 * math.erfc(z / math.sqrt(2)))
+  """One-sided Mann–Whitney U test that x tends to be larger than y: (U of x, p)."""
+  x, y = _finite(x), _finite(y)
+  if len(x) == 0 or len(y) == 0:
+    return math.nan, math.nan
+  res = scipy.stats.mannwhitneyu(x, y, alternative="greater")
+  return float(res.statistic), float(res.pvalue)
 
 
-def bootstrap_ci(x, stat=np.mean, level: float = 0.95, n_boot: int = 10_000, seed: int = 0):
-  """Percentile bootstrap interval of ``stat`` over the finite values of x: (low, high)."""
-  x = np.asarray(x, float)
-  x = x[np.isfinite(x)]
-  if len(x) == 0:
-    return float("nan"), float("nan")
-  rng = np.random.default_rng(seed)
-  samples = stat(x[rng.integers(0, len(x), (n_boot, len(x)))], axis=1)
-  a = (1 - level) / 2
-  return float(np.quantile(samples, a)), float(np.quantile(samples, 1 - a))
-
-
-def mean_ci(x, level: float = 0.95):
-  """Mean and the half-width of its normal-approximation interval (for CI-vs-seeds plots)."""
-  x = np.asarray(x, float)
-  x = x[np.isfinite(x)]
+def bootstrap_ci(x, level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> tuple[float, float]:
+  """Bias-corrected and accelerated bootstrap interval of the mean: (low, high)."""
+  x = _finite(x)
   if len(x) < 2:
-    return float(np.mean(x)) if len(x) else float("nan"), float("nan")
-  from scipy.stats import norm
-  return float(x.mean()), float(norm.ppf(0.5 + level / 2) * x.std(ddof=1) / math.sqrt(len(x)))
+    return math.nan, math.nan
+  if np.ptp(x) == 0:
+    return float(x[0]), float(x[0])
+  res = scipy.stats.bootstrap((x,), np.mean, confidence_level=level, n_resamples=n_boot, method="BCa",
+                              random_state=np.random.default_rng(seed))
+  return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def t_greater(x, value: float) -> tuple[float, float]:
+  """One-sample t test that the mean of x exceeds ``value``: (t, p)."""
+  x = _finite(x)
+  if len(x) < 2:
+    return math.nan, math.nan
+  res = scipy.stats.ttest_1samp(x, value, alternative="greater")
+  return float(res.statistic), float(res.pvalue)
+
+
+def tost(x, y, margin: float) -> tuple[float, float]:
+  """Two one-sided Welch t tests that mean(x) - mean(y) lies within ±margin (equivalence).
+  Returns (the difference of the means, p): equivalent at level a if p < a."""
+  x, y = _finite(x), _finite(y)
+  if len(x) < 2 or len(y) < 2:
+    return math.nan, math.nan
+  lower = scipy.stats.ttest_ind(x + margin, y, equal_var=False, alternative="greater").pvalue
+  upper = scipy.stats.ttest_ind(x - margin, y, equal_var=False, alternative="less").pvalue
+  return float(x.mean() - y.mean()), float(max(lower, upper))
+
+
+def tost_one(x, low: float, high: float) -> tuple[float, float]:
+  """Two one-sided one-sample t tests that mean(x) lies within [low, high]: (mean, p)."""
+  x = _finite(x)
+  if len(x) < 2:
+    return math.nan, math.nan
+  p_low = scipy.stats.ttest_1samp(x, low, alternative="greater").pvalue
+  p_high = scipy.stats.ttest_1samp(x, high, alternative="less").pvalue
+  return float(x.mean()), float(max(p_low, p_high))
+
+
+def mean_ci(x, level: float = 0.95) -> tuple[float, float]:
+  """Mean and the half-width of its t interval (for CI-against-seeds plots)."""
+  x = _finite(x)
+  if len(x) < 2:
+    return (float(np.mean(x)) if len(x) else math.nan), math.nan
+  return float(x.mean()), float(scipy.stats.t.ppf(0.5 + level / 2, len(x) - 1) * scipy.stats.sem(x))
+
+
+def sd(x) -> float:
+  """The standard deviation over seeds (ddof 1), as every table reports it."""
+  x = _finite(x)
+  return float(np.std(x, ddof=1)) if len(x) > 1 else 0.0
+
+
+def mean_sd(x, digits: int = 3) -> str:
+  """'mean ± sd' over the finite values (sd with ddof 1)."""
+  x = _finite(x)
+  if not len(x):
+    return "n/a"
+  return f"{x.mean():.{digits}f} ± {sd(x):.{digits}f}"

@@ -10,14 +10,15 @@ import pathlib
 
 import mujoco
 
-from pimax.world import chain
+from pimax.chain import model as chain_model
+from pimax.chain.params import ChainParams
 
 
-def posed(n_robots: int, params: chain.ChainParams, bend: float = 0.35):
+def posed(n_robots: int, params: ChainParams, bend: float = 0.35):
   """A chain with every hinge bent by ``bend`` rad (an arc), settled on its wheels."""
-  m = chain.build(n_robots, params)
+  m = chain_model.build(n_robots, params)
   d = mujoco.MjData(m)
-  idx = chain.indices(m, n_robots)
+  idx = chain_model.indices(m, n_robots)
   for k, adr in enumerate(idx.link_qpos):
     d.qpos[adr] = bend
   for _ in range(50):
@@ -25,7 +26,7 @@ def posed(n_robots: int, params: chain.ChainParams, bend: float = 0.35):
   return m, d
 
 
-def render_png(path: pathlib.Path, n_robots: int = 5, params: chain.ChainParams = chain.ChainParams(),
+def render_png(path: pathlib.Path, n_robots: int = 5, params: ChainParams = ChainParams(),
                width: int = 800, height: int = 500) -> str:
   """Writes a PNG of a posed chain; returns 'mujoco' or 'top-view' (which was used)."""
   import matplotlib
@@ -37,7 +38,7 @@ def render_png(path: pathlib.Path, n_robots: int = 5, params: chain.ChainParams 
   try:
     with mujoco.Renderer(m, height, width) as r:
       cam = mujoco.MjvCamera()
-      cam.lookat[:] = d.xpos[chain.indices(m, n_robots).centre_body]
+      cam.lookat[:] = d.xpos[chain_model.indices(m, n_robots).centre_body]
       cam.distance, cam.azimuth, cam.elevation = 0.25 + 0.12 * n_robots, 120.0, -35.0
       r.update_scene(d, camera=cam)
       img = r.render()
@@ -45,7 +46,7 @@ def render_png(path: pathlib.Path, n_robots: int = 5, params: chain.ChainParams 
     return "mujoco"
   except Exception:  # no GL backend: draw the geometry from above instead
     fig, ax = plt.subplots(figsize=(width / 100, height / 100), dpi=100)
-    idx = chain.indices(m, n_robots)
+    idx = chain_model.indices(m, n_robots)
     for i, b in enumerate(idx.robot_body):
       x, y = d.xpos[b, :2]
       heading = d.xmat[b].reshape(3, 3)[:2, 0]

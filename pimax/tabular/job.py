@@ -10,7 +10,7 @@ import jax
 import numpy as np
 
 from pimax import schedules
-from pimax.worlds import tabular
+from pimax.tabular import worlds as tabular
 
 
 def run(out: pathlib.Path, world: str = "noisy_identity", n: int = 3, steps: int = 100_000,

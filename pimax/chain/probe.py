@@ -5,14 +5,15 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from pimax.world import chain
+from pimax.chain import model as chain_model
+from pimax.chain.params import ChainParams
 
 
-def lag_and_slip(p: chain.ChainParams) -> tuple[float, float]:
+def lag_and_slip(p: ChainParams) -> tuple[float, float]:
   """(fraction of a −3/4 → +3/4 v_max command step a wheel covers in one control period,
   slip 1 − body speed / (wheel speed × radius) driving straight at +3/4), for a single robot."""
-  m = chain.build(1, p)
-  idx = chain.indices(m, 1)
+  m = chain_model.build(1, p)
+  idx = chain_model.indices(m, 1)
   d = mujoco.MjData(m)
   d.ctrl[:] = -0.75 * p.v_max
   for _ in range(round(3.0 / p.timestep)):
@@ -31,7 +32,7 @@ def lag_and_slip(p: chain.ChainParams) -> tuple[float, float]:
   return float(lag), float(slip)
 
 
-def versus_c(m: mujoco.MjModel, n_robots: int, p: chain.ChainParams, advance, steps: int = 100,
+def versus_c(m: mujoco.MjModel, n_robots: int, p: ChainParams, advance, steps: int = 100,
              seed: int = 0) -> dict:
   """Runs `steps` control steps of the same uniform random wheel commands (seed ``seed``) on
   MuJoCo C (float64) and through ``advance(actions) -> (qpos, sensors)`` (one MJX instance),
@@ -40,7 +41,7 @@ def versus_c(m: mujoco.MjModel, n_robots: int, p: chain.ChainParams, advance, st
   max_qpos_dev, max_sensor_dev (over steps and coordinates), qpos_dev (per step, (steps,)),
   c_travel (the largest |x| or |y| the C chain reached: it must have moved for this to mean much).
   """
-  from pimax.world import step  # here, not at the top: it imports jax, which lag_and_slip does not need
+  from pimax.chain import step  # here, not at the top: it imports jax, which lag_and_slip does not need
   acts = np.random.default_rng(seed).uniform(-1, 1, (steps, 2 * n_robots)).astype(np.float32)
   dc = mujoco.MjData(m)
   mujoco.mj_forward(m, dc)

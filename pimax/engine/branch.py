@@ -1,0 +1,127 @@
+"""Starting an experiment from a parent's checkpoint: continue, combine, or upscale.
+
+Each run of the new experiment takes the learners, PRNG key and (unless fresh physics) the
+physics state of its match in the parent: same robots, control and seed, same values of
+every axis the parent swept, and same bins — or half the bins, when the new run's
+controllers are seeded by bin upscaling (method §2: each cell of alpha, p and delta is split
+between its two children, `maps.upscale`). With ``combine_split`` a combined controller of
+robot i is the product of the parent's two split controllers of that robot's wheels
+(`maps.combined_from_split`); the seeded policies and their intrinsic PI go to seed.npz.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import jax
+import numpy as np
+
+from pimax import config as cfg, maps, results, rule
+from pimax.chain import model as chain_model
+from pimax.engine import checkpoint, plan as plan_mod, program, sharding
+
+
+def parse_from(spec: str) -> tuple[pathlib.Path, int | None]:
+  if "@" in spec:
+    d, s = spec.rsplit("@", 1)
+    try:
+      return pathlib.Path(d), int(s)
+    except ValueError:
+      raise cfg.ConfigError(f"--from {spec!r}: the part after @ must be a step number")
+  return pathlib.Path(spec), None
+
+
+def _point_index(exp: cfg.Experiment, run: plan_mod.RunSpec) -> int:
+  return exp.physics_points().index(run.physics)
+
+
+def seed(engine: program.Engine, out: pathlib.Path) -> tuple[tuple, dict]:
+  """The child's initial saveable arrays (global) and config.json's "parent" entry."""
+  plan, exp = engine.plan, engine.plan.exp
+  pdir, pstep = parse_from(exp.init.parent)
+  parent = results.load(pdir, arrays=False)
+  pexp = parent.exp
+  pstep, psaved = checkpoint.restore_host(pdir, pstep)
+  pplan = plan_mod.make_plan(pexp)
+  swept = list(pexp.sweep_axes())
+  key_of = lambda run, control, bins: (run.robots, control, bins, run.seed, tuple(run.values()[k] for k in swept))
+  by_key = {}
+  for c in pplan.cohorts:
+    for j, run in enumerate(c.runs):
+      by_key[key_of(run, run.control, run.bins)] = (c.index, j, run)
+  child_models = results.model_fingerprints(plan)
+  init = jax.tree.map(np.array, sharding.host(engine.to_saveable(engine.init())))
+  seeded = {}
+  combine = jax.jit(jax.vmap(maps.combined_from_split))
+  upscale = jax.jit(jax.vmap(maps.upscale))
+  for c in plan.cohorts:
+    sv = init[c.index]
+    for j, run in enumerate(c.runs):
+      if any(k not in run.values() for k in swept):
+        raise cfg.ConfigError(f"--from {pdir}: the parent swept {', '.join(swept)}; the new experiment must "
+                              f"give every run a value of each")
+      control = "split" if exp.init.combine_split else run.control
+      match = by_key.get(key_of(run, control, run.bins))
+      up = False
+      if match is None and run.bins % 2 == 0:
+        match, up = by_key.get(key_of(run, control, run.bins // 2)), True
+      if match is None:
+        raise cfg.ConfigError(
+            f"--from {pdir}: run robots={run.robots} control={run.control!r} bins={run.bins} seed={run.seed} "
+            f"{_describe(run, swept)}has no match{' among its split runs' if exp.init.combine_split else ''} "
+            f"in the parent (bins {run.bins} or, upscaled, {run.bins // 2})")
+      pc, pj, prun = match
+      if up and (control != "split" or exp.init.combine_split):
+        raise cfg.ConfigError(f"--from {pdir}: bins={run.bins} from bins={run.bins // 2}: bin upscaling seeds split "
+                              f"controllers only (control={run.control!r})")
+      psv = jax.tree.map(lambda x: x[pj], psaved[pc])
+      learner = psv["learner"]
+      s = psv["s"]
+      if exp.init.combine_split:
+        split = rule.LearnerState(**learner)
+        pick = lambda sl: jax.tree.map(lambda x: x[sl], split)
+        learner = {k: np.asarray(v) for k, v in
+                   dataclasses.asdict(combine(pick(slice(0, None, 2)), pick(slice(1, None, 2)))).items()}
+        s = maps.joint_index(s[0::2], s[1::2], run.bins)
+      elif up:
+        learner = {k: np.asarray(v) for k, v in dataclasses.asdict(upscale(rule.LearnerState(**learner))).items()}
+      for k in sv["learner"]:
+        sv["learner"][k][j] = learner[k]
+      sv["key"][j] = psv["key"]
+      if not exp.init.fresh_physics:
+        theirs = parent.meta["models"][f"{prun.robots}/{_point_index(pexp, prun)}"]["state"]
+        mine = child_models[f"{run.robots}/{_point_index(exp, run)}"]["state"]
+        if theirs != mine:
+          raise cfg.ConfigError(f"--from {pdir}: the parent's physics state of robots={run.robots} does not fit this "
+                                f"chain model (state layout {theirs} != {mine}, e.g. another root or MuJoCo); "
+                                f"use --fresh-physics to copy only the learners")
+        sv["physics"][j] = psv["physics"]
+        if up:
+          s = _states_from_physics(run, psv["physics"])
+      if not (up and exp.init.fresh_physics):
+        sv["s"][j] = s
+    if exp.init.combine_split:
+      pi = jax.vmap(jax.vmap(rule.intrinsic_pi))(rule.LearnerState(**sv["learner"]))
+      seeded[f"alpha_{c.index}"] = sv["learner"]["alpha"][:c.size]
+      seeded[f"intrinsic_pi_{c.index}"] = np.asarray(pi)[:c.size]
+  if seeded and sharding.is_writer():
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out / "seed.npz", **seeded)
+  return program.put_saveable(engine, init), dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics)
+
+
+def _describe(run: plan_mod.RunSpec, swept: list) -> str:
+  return "".join(f"{k}={run.values()[k]!r} " for k in swept)
+
+
+def _states_from_physics(run: plan_mod.RunSpec, state: np.ndarray) -> np.ndarray:
+  """A split run's sensor states binned from its saved physics state (its chain's integration
+  state: time, qpos, qvel, ...), as the engine bins them (float32)."""
+  params = cfg.resolved_params(run.physics)
+  m = chain_model.build(run.robots, params)
+  idx = chain_model.indices(m, run.robots)
+  qvel = np.asarray(state, np.float32)[1 + m.nq:1 + m.nq + m.nv]
+  x = qvel[list(idx.wheel_qvel)] / np.float32(params.v_max)
+  b = np.float32(run.bins)
+  return np.clip(np.floor((x + np.float32(1)) * np.float32(0.5) * b), 0, run.bins - 1).astype(np.int32)

@@ -1,0 +1,77 @@
+"""Orbax checkpoints of an experiment's state: save, list, restore.
+
+A checkpoint is `program.Engine.to_saveable`'s plain arrays (no zero-size leaves: a whole
+mjx.Data cannot be saved, so each run's physics is its chain's integration state; PRNG keys
+as key data), one item per cohort. Saves are asynchronous; orbax writes into a temporary
+directory and renames it when complete, so a killed process leaves only finished
+checkpoints behind.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import orbax.checkpoint as ocp
+
+from pimax.engine import program
+
+
+class NoCheckpoint(ValueError):
+  pass
+
+
+def manager(out: pathlib.Path, keep: int = 3, keep_period: int = 0) -> ocp.CheckpointManager:
+  """keep: the newest checkpoints kept (0: all); keep_period: also keep every checkpoint whose
+  step is a multiple of it (0: none), e.g. the branch points of an incremental study."""
+  opts = ocp.CheckpointManagerOptions(max_to_keep=keep or None, keep_period=keep_period or None, create=True,
+                                      enable_async_checkpointing=True)
+  return ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute(), options=opts)
+
+
+def save(mngr: ocp.CheckpointManager, step: int, engine: program.Engine, state: program.State) -> None:
+  saved = engine.to_saveable(state)
+  mngr.save(step, args=ocp.args.StandardSave({f"cohort_{i}": sv for i, sv in enumerate(saved)}))
+
+
+def steps(out: pathlib.Path) -> list[int]:
+  """The finished checkpoints' steps, oldest first."""
+  d = pathlib.Path(out) / "checkpoints"
+  if not d.is_dir():
+    return []
+  return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) -> tuple[int, tuple]:
+  """(step, per cohort the saved arrays as global arrays). Default step: the latest."""
+  have = steps(out)
+  if not have:
+    raise NoCheckpoint(f"{out}: no finished checkpoint yet")
+  if step is None:
+    step = have[-1]
+  elif step not in have:
+    raise NoCheckpoint(f"{out}: no checkpoint at step {step}; have {have}")
+  template = program.abstract_saveable(engine)
+  with ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute()) as mngr:
+    restored = mngr.restore(step, args=ocp.args.StandardRestore({f"cohort_{i}": t for i, t in enumerate(template)}))
+  return step, tuple(restored[f"cohort_{i}"] for i in range(len(template)))
+
+
+def restore_host(out: pathlib.Path, step: int | None = None) -> tuple[int, list[dict]]:
+  """(step, per cohort the saved arrays as NumPy), with no engine: for branching and tests."""
+  have = steps(out)
+  if not have:
+    raise NoCheckpoint(f"{out}: no finished checkpoint yet")
+  if step is None:
+    step = have[-1]
+  elif step not in have:
+    raise NoCheckpoint(f"{out}: no checkpoint at step {step}; have {have}")
+  import jax
+  import numpy as np
+  one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+  path = (pathlib.Path(out) / "checkpoints" / str(step) / "default").absolute()
+  meta = ocp.StandardCheckpointHandler().metadata(path)
+  template = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=one), dict(meta))
+  with ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute()) as mngr:
+    restored = mngr.restore(step, args=ocp.args.StandardRestore(template))
+  keys = sorted(restored, key=lambda k: int(k.split("_")[1]))
+  return step, [jax.tree.map(np.array, restored[k]) for k in keys]

@@ -1,0 +1,75 @@
+"""The host loop: chunk after chunk, a progress bar, checkpoints, a clean stop on Ctrl-C.
+
+It only drives: all the work is in the engine's compiled programs, and turning the final
+state into results is `pimax.results`' job.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+import time
+
+import jax
+import numpy as np
+from tqdm import tqdm
+
+from pimax.engine import checkpoint, program, sharding
+
+
+class Interrupted(Exception):
+  """Ctrl-C during a run: carries the last step saved in a finished checkpoint (None: none)."""
+
+  def __init__(self, out: pathlib.Path, step: int | None):
+    self.out, self.step = out, step
+    super().__init__(f"interrupted in {out}")
+
+
+def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: int = 0, quiet: bool = False):
+  """Advances every run from control step ``start`` to the experiment's end, saving a
+  checkpoint every `checkpoint_every` steps and at the end.
+
+  Returns (state, streams per cohort or None, timing). On Ctrl-C, waits for a checkpoint
+  being written and raises `Interrupted` naming the last finished one.
+  """
+  exp, plan = engine.plan.exp, engine.plan
+  mngr = checkpoint.manager(out, exp.keep_checkpoints, exp.keep_period)
+  n_runs = len(plan.runs)
+  bar = tqdm(total=exp.steps, initial=start, unit="step", disable=quiet or not sharding.is_writer(),
+             file=sys.stderr, dynamic_ncols=True, smoothing=0,
+             desc=f"{exp.name}: {n_runs} runs, {len(plan.cohorts)} cohorts")
+  streams: list = [None] * len(plan.cohorts)
+  t_start, step, t_warm = time.perf_counter(), start, None
+  try:
+    while step < exp.steps:
+      state, ys = engine.advance(state)
+      jax.block_until_ready([st.t for st in state.runs])
+      for i, y in enumerate(ys):
+        if y is not None:
+          new = sharding.host(y, plan.cohorts[i].size)
+          streams[i] = new if streams[i] is None else tuple(np.concatenate([a, b], 1) for a, b in zip(streams[i], new))
+      step += exp.chunk
+      bar.update(exp.chunk)
+      if t_warm is None:
+        # Rates and the ETA count from the end of the first chunk, which includes compilation.
+        t_warm = time.perf_counter()
+        bar.set_postfix_str(f"compiled in {t_warm - t_start:.0f} s")
+        if not bar.disable:
+          bar.initial, bar.start_t = bar.n, time.time()
+      else:
+        done = step - (start + exp.chunk)
+        bar.set_postfix_str(f"{done * n_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s")
+      if step % exp.checkpoint_every == 0 or step == exp.steps:
+        checkpoint.save(mngr, step, engine, state)
+    mngr.wait_until_finished()
+  except KeyboardInterrupt:
+    mngr.wait_until_finished()
+    have = checkpoint.steps(out)
+    raise Interrupted(pathlib.Path(out), have[-1] if have else None) from None
+  finally:
+    mngr.close()
+    bar.close()
+  wall = time.perf_counter() - t_start
+  timing = dict(wall_s=wall, steps=exp.steps - start,
+                compile_and_first_chunk_s=(t_warm - t_start) if t_warm else None)
+  return state, streams, timing

@@ -1,0 +1,80 @@
+"""`pimax animate DIR`: a GIF of learned chains seen from above, from DIR's analysis run.
+
+The analysis run (`pimax analyze`) records every robot's planar position at every control
+step; each panel follows one configuration's first seed: discs for the robots, the links
+between neighbours, the centre robot's recent path, and the arena walls where in view.
+Matplotlib draws it (Pillow writes the GIF): no OpenGL needed.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from pimax import results as R
+from pimax.report import figures
+
+
+def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 60.0, fps: int = 10,
+            frames: int = 150, view: float = 1.6) -> pathlib.Path:
+  """Writes the GIF (default DIR/figures/chains.gif): ``seconds`` of simulated time in
+  ``frames`` frames, each panel ``view`` metres wide around its chain."""
+  res = R.load(d)
+  analysis = res.analysis()
+  if analysis is None:
+    raise R.NotResults(f"{d}: no analysis run; `pimax analyze {d}` records the robot positions first")
+  cohorts = [c for c in analysis.cohorts if "positions" in c.arrays()]
+  if not cohorts:
+    raise R.NotResults(f"{d}/analysis: its runs kept no robot positions (made by an older pimax)")
+  if seconds <= 0 or fps < 1 or frames < 2:
+    raise ValueError(f"seconds={seconds}, fps={fps}, frames={frames}: must be > 0, >= 1 and >= 2")
+  dt = analysis.control_dt
+  pos = [c.arrays()["positions"][0] for c in cohorts]  # (steps, robots, 2) of the first seed
+  steps = min(min(len(p) for p in pos), max(2, int(round(seconds / dt))))
+  stride = max(1, steps // frames)
+  idx = np.arange(0, steps, stride)
+  phys = analysis.meta["physics"][0]
+  radius, side = phys["body_diameter"] / 2, phys["arena_side"]
+  plt = figures.plt()
+  from matplotlib import animation
+  n = len(cohorts)
+  cols = min(n, 3)
+  rows = -(-n // cols)
+  fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.3 * rows), squeeze=False, layout="constrained")
+  for ax in axes.flat[n:]:
+    ax.axis("off")
+  artists = []
+  for ax, c, p in zip(axes.flat, cohorts, pos):
+    ax.set_aspect("equal")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{c.label}, seed {c.spec.runs[0].seed}")
+    ax.add_patch(plt.Rectangle((-side / 2, -side / 2), side, side, fill=False, color="0.3", lw=2))
+    discs = [plt.Circle((0, 0), radius, color="tab:blue", alpha=0.7) for _ in range(p.shape[1])]
+    for disc in discs:
+      ax.add_patch(disc)
+    centre = c.spec.robots // 2
+    discs[centre].set_color("tab:orange")
+    link, = ax.plot([], [], color="k", lw=1)
+    trail, = ax.plot([], [], color="tab:orange", lw=0.8, alpha=0.6)
+    artists.append((ax, p, discs, link, trail, centre))
+  stamp = fig.suptitle("")
+
+  def draw(k):
+    t = idx[k]
+    for ax, p, discs, link, trail, centre in artists:
+      for disc, xy in zip(discs, p[t]):
+        disc.center = tuple(xy)
+      link.set_data(p[t, :, 0], p[t, :, 1])
+      trail.set_data(p[max(0, t - 300):t + 1, centre, 0], p[max(0, t - 300):t + 1, centre, 1])
+      cx, cy = p[t].mean(0)
+      ax.set(xlim=(cx - view / 2, cx + view / 2), ylim=(cy - view / 2, cy + view / 2))
+    stamp.set_text(f"learned chains (learning frozen), t = {t * dt:5.1f} s of simulated time; orange: "
+                   f"centre robot and its last {300 * dt:.0f} s")
+    return []
+
+  out = pathlib.Path(out) if out else res.dir / "figures" / "chains.gif"
+  out.parent.mkdir(parents=True, exist_ok=True)
+  anim = animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
+  anim.save(out, writer=animation.PillowWriter(fps=fps), dpi=80)
+  plt.close(fig)
+  return out

@@ -1,0 +1,248 @@
+"""The report's figures, each from a `pimax.results.Results` (time axes from its control period).
+
+Every axis says what it shows and in which unit; every line a legend names.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pimax import maps, results as R
+from pimax.engine import metrics as M
+from pimax.report import stats
+
+MIN = 60.0
+
+
+def plt():
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as pyplot
+  return pyplot
+
+
+def _grid(n: int, w: float, h: float, rows_per=1, **kw):
+  p = plt()
+  cols = min(n, 3)
+  rws = -(-n // cols)
+  fig, axes = p.subplots(rws * rows_per, cols, figsize=(w * cols, h * rws), squeeze=False, layout="constrained", **kw)
+  return fig, axes, cols
+
+
+def _save(fig, path):
+  fig.savefig(path, dpi=110)
+  plt().close(fig)
+
+
+def _minutes(res: R.Results, steps) -> np.ndarray:
+  return np.asarray(steps) * res.control_dt / MIN
+
+
+def intrinsic_pi(path, res: R.Results, pi_logs=None):
+  """Per cohort: intrinsic PI over simulated time (top) and its first 5 minutes (bottom)."""
+  cohorts = res.cohorts
+  if pi_logs is None:
+    pi_logs = [c.arrays()["intrinsic_pi"] for c in cohorts]
+  fig, axes, cols = _grid(len(cohorts), 4.3, 4.6, rows_per=2, gridspec_kw=None)
+  log_every = res.exp.metrics.log_every
+  for i, (c, pi) in enumerate(zip(cohorts, pi_logs)):
+    top, bottom = axes[2 * (i // cols)][i % cols], axes[2 * (i // cols) + 1][i % cols]
+    t = _minutes(res, (np.arange(pi.shape[1]) + 1) * log_every)
+    mean = pi.mean(-1)  # (runs, L): mean over controllers
+    bound = math.log2(c.spec.n_states)
+    seed = int(c.spec.runs[0].seed)
+    for ax, keep in ((top, np.ones_like(t, bool)), (bottom, t <= 5.0)):
+      for k in range(pi.shape[2]):
+        ax.plot(t[keep], pi[0, keep, k], color="0.65", lw=0.6, label=f"each controller, seed {seed}" if k == 0 else None)
+      ax.plot(t[keep], np.nanmedian(mean, 0)[keep], color="k", lw=1.5, label="mean over controllers: median over seeds")
+      if len(mean) > 1:
+        ax.fill_between(t[keep], np.nanpercentile(mean, 10, 0)[keep], np.nanpercentile(mean, 90, 0)[keep],
+                        color="k", alpha=0.15, lw=0, label="10-90 % of seeds")
+      ax.axhline(bound, color="tab:red", ls="--", lw=0.8, label=f"bound log2 {c.spec.n_states} = {bound:.2f} bits")
+      ax.set(ylabel="intrinsic PI [bits]", ylim=(0, bound * 1.08))
+    top.set(title=f"{c.label}: {len(mean)} seeds", xlabel="simulated time [min]")
+    bottom.set(title="the first 5 minutes", xlabel="simulated time [min]")
+    if i == 0:
+      top.legend(fontsize=6, loc="lower right")
+  for j in range(len(cohorts), axes.shape[0] // 2 * cols):
+    axes[2 * (j // cols)][j % cols].axis("off")
+    axes[2 * (j // cols) + 1][j % cols].axis("off")
+  _save(fig, path)
+
+
+def trajectories(path, res: R.Results):
+  """The centre robot's path of each cohort's first seed: the first and the last minutes kept."""
+  side = res.meta["physics"][0]["arena_side"]
+  m, steps = res.exp.metrics, res.exp.steps
+  head_min = min(m.traj_head, steps) * res.control_dt / MIN
+  tail_min = min(m.traj_tail, steps) * res.control_dt / MIN
+  fig, axes, cols = _grid(len(res.cohorts), 3.5, 3.6)
+  for i, c in enumerate(res.cohorts):
+    z = c.arrays()
+    ax = axes[i // cols][i % cols]
+    ax.plot(*z["traj_tail"][0].T, color="k", lw=0.6, label=f"last {tail_min:.0f} min")
+    ax.plot(*z["traj_head"][0].T, color="tab:orange", lw=0.8, label=f"first {head_min:.0f} min")
+    ax.add_patch(plt().Rectangle((-side / 2, -side / 2), side, side, fill=False, color="0.4", lw=1))
+    ax.set(xlim=(-side / 2 - 0.1, side / 2 + 0.1), ylim=(-side / 2 - 0.1, side / 2 + 0.1), aspect="equal",
+           title=f"{c.label}, seed {int(z['seed'][0])}", xlabel="x [m]", ylabel="y [m]")
+    ax.legend(fontsize=6, loc="upper right")
+  for j in range(len(res.cohorts), axes.size):
+    axes.flat[j].axis("off")
+  _save(fig, path)
+
+
+def coverage(path_total, path_window, res: R.Results):
+  """Coverage entropy of the centre robot over time, and per window (moving mean)."""
+  p = plt()
+  bound = math.log2(res.exp.metrics.coverage_grid ** 2)
+  fig, ax = p.subplots(figsize=(6, 3.6), layout="constrained")
+  for c in res.cohorts:
+    z = c.arrays()
+    ax.plot(_minutes(res, z["log_step"]), np.nanmedian(z["coverage_entropy"], 0), label=c.label)
+  ax.axhline(bound, color="0.5", ls="--", lw=0.8, label=f"bound log2 {res.exp.metrics.coverage_grid ** 2}")
+  ax.set(xlabel="simulated time [min]", ylabel="coverage entropy [bits]", xscale="log",
+         title="Coverage entropy of the visits so far (median over seeds)")
+  ax.legend(fontsize=7, ncol=2)
+  _save(fig, path_total)
+  fig, ax = p.subplots(figsize=(6, 3.6), layout="constrained")
+  w = res.exp.metrics.coverage_window
+  for c in res.cohorts:
+    y = np.nanmedian(c.arrays()["windowed_coverage"], 0)
+    k = max(1, min(10, len(y) // 5))
+    smooth = np.convolve(y, np.ones(k) / k, mode="valid")
+    ax.plot(_minutes(res, (np.arange(len(smooth)) + k) * w), smooth, label=c.label)
+  ax.set(xlabel="simulated time [min]", ylabel="coverage entropy per window [bits]", xscale="log")
+  ax.set_title(f"Coverage entropy per {w:,}-step window ({w * res.control_dt / MIN:.1f} min)\n"
+               f"median over seeds, moving mean of {k} windows", fontsize=9)
+  ax.legend(fontsize=7, ncol=2)
+  _save(fig, path_window)
+
+
+def _centres(c) -> list[str]:
+  """Bin-centre labels of a controller's states: one wheel's velocity, or (left, right)."""
+  b = c.spec.bins
+  one = [f"{M.bin_centre(k, b):+.2f}" for k in range(b)]
+  if c.spec.control == "split":
+    return one
+  return [f"{one[l]},{one[r]}" for r, l in (maps.split_index(s, b)[::-1] for s in range(b * b))]
+
+
+def policies(path, res: R.Results):
+  """Final policy alpha(a|s) and sensor distribution p(s) of each cohort's first controller."""
+  p = plt()
+  n = len(res.cohorts)
+  fig, axes = p.subplots(2, n, figsize=(3.4 * n, 6.2), squeeze=False, layout="constrained",
+                         gridspec_kw=dict(height_ratios=[3, 1.3]))
+  im = None
+  for i, c in enumerate(res.cohorts):
+    z = c.arrays()
+    alpha, ps = z["alpha"][0, 0], z["p"][0, 0]
+    S = alpha.shape[0]
+    labels = _centres(c)
+    ax = axes[0][i]
+    im = ax.imshow(alpha, vmin=0, vmax=1, cmap="viridis", origin="lower")
+    ax.set(title=f"{c.label}: alpha(a|s)", xlabel="action a (command, bin centre / v_max)",
+           ylabel="sensor state s (velocity, bin centre / v_max)")
+    axes[1][i].bar(range(S), ps, color="tab:blue")
+    axes[1][i].set(xlabel="sensor state s (bin centre / v_max)", ylabel="p(s)", xlim=(-0.5, S - 0.5))
+    if S <= 16:
+      fs = 6 if S <= 8 else 4
+      ax.set_xticks(range(S), labels, fontsize=fs, rotation=90)
+      ax.set_yticks(range(S), labels, fontsize=fs)
+      axes[1][i].set_xticks(range(S), labels, fontsize=fs, rotation=90)
+  cb = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.6)
+  cb.set_label("alpha(a|s): probability of action a in state s")
+  fig.suptitle(f"Final policy and sensor distribution, seed {res.cohorts[0].spec.runs[0].seed}, controller 0 "
+               "(combined: (left, right) pairs)", fontsize=8)
+  _save(fig, path)
+
+
+def transients(path, analysis: R.Results, steps: int = 150):
+  """Commands and sensors of the centre robot's wheels in the analysis run (learning frozen)."""
+  p = plt()
+  n = len(analysis.cohorts)
+  fig, axes = p.subplots(n, 1, figsize=(8.5, 2.2 * n), squeeze=False, layout="constrained")
+  dt = analysis.control_dt
+  for ax, c in zip(axes[:, 0], analysis.cohorts):
+    z = c.arrays()
+    r = c.spec.robots
+    k = r // 2
+    sens = z["sensors"][0, :steps, 2 * k:2 * k + 2]
+    acts = z["actions"][0, :steps]
+    b = c.spec.bins
+    wheel_bins = acts[:, 2 * k:2 * k + 2] if c.spec.control == "split" else np.stack(maps.split_index(acts[:, k], b), -1)
+    cmd = M.bin_centre(np.asarray(wheel_bins, float), b)
+    t = np.arange(len(sens)) * dt
+    w = dt / 2
+    ax.bar(t - w / 2, cmd[:, 0], width=w, color="tab:blue", alpha=0.45, label="left command")
+    ax.bar(t + w / 2, cmd[:, 1], width=w, color="tab:orange", alpha=0.45, label="right command")
+    ax.plot(t, sens[:, 0], color="tab:blue", lw=1, label="left sensor (wheel velocity)")
+    ax.plot(t, sens[:, 1], color="tab:orange", lw=1, label="right sensor (wheel velocity)")
+    ax.set(ylim=(-1.05, 1.05), ylabel=f"{c.label}\n[/ v_max]", xlabel="time in the analysis run [s]")
+  axes[0][0].legend(fontsize=6, ncol=4, loc="upper right")
+  fig.suptitle(f"Centre robot's wheels, seed {analysis.cohorts[0].spec.runs[0].seed}, learning frozen", fontsize=9)
+  _save(fig, path)
+
+
+def sweep(path, rows, key: str, xlabel: str, log: bool = False):
+  """Final intrinsic PI and windowed coverage against a swept value, per control mode."""
+  p = plt()
+  fig, axes = p.subplots(1, 2, figsize=(9.5, 3.5), layout="constrained")
+  for control in sorted({r["control"] for r in rows}):
+    sub = [r for r in rows if r["control"] == control]
+    xs = sorted({float(r[key]) for r in sub})
+    for ax, metric, ylabel in ((axes[0], "intrinsic_pi_final", "final intrinsic PI [bits]"),
+                               (axes[1], "windowed_coverage_mean", "mean windowed coverage [bits]")):
+      ys = [R.finite([r for r in sub if float(r[key]) == x], metric) for x in xs]
+      med = np.array([np.nanmedian(y) for y in ys])
+      lo = np.array([np.nanpercentile(y, 25) for y in ys])
+      hi = np.array([np.nanpercentile(y, 75) for y in ys])
+      ax.errorbar(xs, med, yerr=[med - lo, hi - med], marker="o", capsize=3,
+                  label=f"{control}: median, interquartile range")
+      ax.set(xlabel=xlabel, ylabel=ylabel)
+      if log:
+        ax.set_xscale("log")
+  axes[0].legend(fontsize=7)
+  _save(fig, path)
+
+
+def recorded_pi(path, res: R.Results):
+  """Recorded-data PI per configuration beside its null (the same estimator, pairing broken)."""
+  p = plt()
+  fig, ax = p.subplots(figsize=(1.2 * len(res.cohorts) + 3, 3.6), layout="constrained")
+  x = np.arange(len(res.cohorts))
+  for off, key, colour, lab in ((-0.2, "recorded_pi", "tab:blue", "plug-in"),
+                                (0.0, "recorded_pi_mm", "tab:green", "Miller–Madow"),
+                                (0.2, "recorded_pi_null", "0.6", "null (pairing broken)")):
+    vals = [R.finite(c.rows, key) for c in res.cohorts]
+    ax.bar(x + off, [np.nanmean(v) for v in vals], width=0.2, color=colour, label=lab,
+           yerr=[stats.sd(v) for v in vals], capsize=2)
+  ax.axhline(math.log2(res.exp.metrics.record_bins ** 2), color="tab:red", ls="--", lw=0.8,
+             label=f"bound log2 {res.exp.metrics.record_bins ** 2}")
+  ax.set_xticks(x, [c.label for c in res.cohorts])
+  ax.set(xlabel="configuration (robots-controllers)", ylabel="recorded-data PI per robot [bits]",
+         title=f"Recorded-data PI, {res.exp.metrics.record_bins} bins per wheel (mean ± sd over seeds)")
+  ax.legend(fontsize=7, loc="lower right")
+  _save(fig, path)
+
+
+def seeds(path_hist, path_ci, rows):
+  """The distribution of final intrinsic PI over seeds and the CI of its mean against seeds."""
+  p = plt()
+  pi = R.finite(rows, "intrinsic_pi_final")
+  pi = pi[np.isfinite(pi)]
+  fig, ax = p.subplots(figsize=(5, 3.3), layout="constrained")
+  ax.hist(pi, bins=30, color="0.4", label=f"{len(pi)} seeds")
+  ax.set(xlabel="final intrinsic PI [bits]", ylabel="runs")
+  ax.legend(fontsize=7)
+  _save(fig, path_hist)
+  ns = np.unique(np.geomspace(4, len(pi), 12).astype(int))
+  half = [stats.mean_ci(pi[:n])[1] for n in ns]
+  fig, ax = p.subplots(figsize=(5, 3.3), layout="constrained")
+  ax.loglog(ns, half, marker="o", label="95 % CI half-width of the mean")
+  ax.loglog(ns, half[0] * np.sqrt(ns[0] / ns), ls="--", color="0.5", label="1/sqrt(seeds)")
+  ax.set(xlabel="seeds", ylabel="CI half-width [bits]")
+  ax.legend(fontsize=7)
+  _save(fig, path_ci)

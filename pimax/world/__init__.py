@@ -1,1 +1,0 @@
-"""The robot world: a chain of two-wheeled robots in MuJoCo / MJX (SPEC.md §4)."""

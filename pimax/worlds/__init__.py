@@ -1,1 +1,0 @@
-"""Worlds the learning rule can live in."""
