@@ -1,17 +1,20 @@
 """Trajectory agreement: MJX (jax and warp implementations) vs MuJoCo's C engine (float64).
 
 Not a test (tests/test_chain.py and tests/test_warp.py hold the CPU versions with a
-tolerance). The same 100 control steps of random wheel commands on one chain, started
-from rest; prints and writes, per chain length and implementation, the largest qpos and
-sensor deviation from C and the first control step where qpos deviates by more than 1e-3.
+tolerance). The same 100 control steps of random wheel commands on one chain, started from
+rest; per chain length, implementation and matmul precision of the jax implementation, the
+largest qpos and sensor deviation from C and the first control step where qpos deviates by
+more than 1e-3. The engine runs the jax implementation at "highest" (full float32) precision.
 
-  python benchmarks/agreement.py --robots 3,5 --impls jax,warp
-  python benchmarks/agreement.py --precision highest   # jax_default_matmul_precision
+  python benchmarks/agreement.py --robots 3,5 --impls jax,warp --precisions highest,default
+  python benchmarks/agreement.py --physics timestep=0.01,substeps=10,integrator=Euler,root=front
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
 import pathlib
 
@@ -21,15 +24,15 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from pimax.world import chain, probe, step
+from pimax.chain import model as chain, probe, step
+from pimax.chain.params import ChainParams
 
 
-def run(n: int, impls: list[str], steps: int = 100) -> list[dict]:
-  p = chain.ChainParams()
+def run(n: int, impl: str, p: ChainParams, precision: str | None, steps: int = 100) -> dict:
   m = chain.build(n, p)
-  rows = []
-  for impl in impls:
-    mm = step.put_model(m, impl)
+  mm = step.put_model(m, impl)
+  ctx = jax.default_matmul_precision(precision) if precision else contextlib.nullcontext()
+  with ctx:
     f = jax.jit(jax.vmap(step.make_step(m, n, p), in_axes=(None, 0, 0)))
     state = dict(d=jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, 1)))(jnp.arange(1)))
 
@@ -38,29 +41,37 @@ def run(n: int, impls: list[str], steps: int = 100) -> list[dict]:
       return state["d"].qpos[0], sens[0]
 
     dev = probe.versus_c(m, n, p, advance, steps)
-    over = dev["qpos_dev"] > 1e-3
-    rows.append(dict(robots=n, impl=impl, control_steps=steps, max_qpos_dev=dev["max_qpos_dev"],
-                     max_sensor_dev=dev["max_sensor_dev"], c_travel_m=dev["c_travel"],
-                     first_step_qpos_dev_over_0_001=int(np.argmax(over)) if over.any() else None))
-    print(rows[-1], flush=True)
-  return rows
+  over = dev["qpos_dev"] > 1e-3
+  return dict(robots=n, impl=impl, precision=precision if impl == "jax" else None, control_steps=steps,
+              max_qpos_dev=dev["max_qpos_dev"], max_sensor_dev=dev["max_sensor_dev"], c_travel_m=dev["c_travel"],
+              first_step_qpos_dev_over_0_001=int(np.argmax(over)) if over.any() else None)
 
 
 def main():
   ap = argparse.ArgumentParser()
   ap.add_argument("--robots", default="3,5")
   ap.add_argument("--impls", default="jax,warp")
-  ap.add_argument("--precision", default=None, help="jax_default_matmul_precision (e.g. highest)")
+  ap.add_argument("--precisions", default="highest,default", help="jax_default_matmul_precision values ('default': none)")
+  ap.add_argument("--physics", default="", help="ChainParams overrides, e.g. timestep=0.01,substeps=10")
   ap.add_argument("--out", type=pathlib.Path, default=None)
   args = ap.parse_args()
-  if args.precision:
-    jax.config.update("jax_default_matmul_precision", args.precision)
+  over = {k: type(getattr(ChainParams(), k))(v) for k, v in (kv.split("=") for kv in args.physics.split(",") if kv)}
+  p = dataclasses.replace(ChainParams(), **over)
   dev = jax.devices()[0]
   device = getattr(dev, "device_kind", dev.platform)
-  rows = [r for n in args.robots.split(",") for r in run(int(n), args.impls.split(","))]
+  rows = []
+  for n in (int(x) for x in args.robots.split(",")):
+    for impl in args.impls.split(","):
+      for prec in (args.precisions.split(",") if impl == "jax" else ["default"]):
+        rows.append(run(n, impl, p, None if prec == "default" else prec))
+        print(rows[-1], flush=True)
   out = args.out or pathlib.Path("results/bench") / f"agreement_{device.replace(' ', '_')}.json"
+  out.parent.mkdir(parents=True, exist_ok=True)
   out.write_text(json.dumps(dict(card=device, jax=jax.__version__, mujoco=mujoco.__version__,
-                                 precision=args.precision, rows=rows), indent=2))
+                                 physics=dataclasses.asdict(p), rows=rows,
+                                 command="python benchmarks/agreement.py " + " ".join(
+                                     f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v and k != "out")),
+                            indent=2))
   print(f"wrote {out}")
 
 

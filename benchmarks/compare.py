@@ -1,22 +1,27 @@
-"""The whole speed comparison in one call: MJX engine vs plain multi-threaded MuJoCo C.
+"""The speed comparison in one call: the engine before and after the latency levers, against
+plain multi-threaded MuJoCo C on the same host, same model, same dt and substeps.
 
-Not a test. Sections, in this order, each written to the JSON as soon as it is done (a
-call that runs out of time still returns what it measured):
+Not a test. Sections (each written to the JSON as soon as it is done, so a call that runs out
+of time still returns what it measured), each for every --variants entry:
 
   mujoco_c     MuJoCo C (`mujoco.rollout`, --threads threads), physics only, chains of 1..8
-  engine       the 4096-run 5-10 cohort, learning and all metrics on -> ratio_vs_mujoco_c
-  paper_grid   the paper grid (6 configurations x --grid-seeds seeds), one fused program:
-               compile + measured chunks -> the wall time of 10^6 steps (paper_grid_wall_s)
-  batch        MJX physics only, 5 robots, throughput and latency vs batch
-  chain        MJX physics only, batch --chain-batch, vs chain length 1..8
-  levers       solver and timestep variants on the 5-robot chain (batch 32 and 4096)
+  paper_grid   configs/paper.toml (6 configurations x --grid-seeds seeds) in its program:
+               compile + first chunk measured, then chunks -> the wall time of 10^6 steps
+               (projected: paper_grid_wall_s) and the same runs' physics on MuJoCo C
+               (paper_grid_vs_mujoco_c)
+  single_run   one 5-10 run alone -> single_run_wall_s (projected)
+  engine       the 4096-run 5-10 cohort, learning and all metrics -> ratio_vs_mujoco_c
+  levers       physics only, batch 32: each lever alone on top of "before"
+  batch        physics only, 5 robots: latency per control step vs batch 1 .. 65 536
+  chain        physics only, batch --chain-batch: vs chain length 1 .. 8
+  (levers also traces the grid's physics, before and after, with jax.profiler: kernels per
+  physics step, GPU busy time vs span; the trace files go to --trace-dir)
 
-  python benchmarks/compare.py --impl jax            # GPU: results/bench/compare_<card>_jax.json
-  python benchmarks/compare.py --impl warp
-  python benchmarks/compare.py --plot results/bench/compare_*.json   # the figures, anywhere
+  python benchmarks/compare.py                               # GPU: results/bench/compare_<card>.json
+  python benchmarks/compare.py --plot results/bench/compare_<card>.json
 
-The ratio is engine runs x control steps / s over MuJoCo C's (physics steps / s / substeps)
-for the same 5-robot model on the same host, measured in the same process.
+Variants: "before" is the engine as it was (dt 0.01 s x 10 Euler substeps, chain rooted at
+robot 0, a batch per chain length, one MJX call per substep); "after" is the defaults.
 """
 
 from __future__ import annotations
@@ -33,6 +38,22 @@ import time
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+BEFORE = dict(physics=dict(timestep=0.01, substeps=10, integrator="Euler", root="front"), fuse="length",
+              warp_graph=False)
+VARIANTS = {"before": BEFORE, "after": dict(physics={}, fuse=None, warp_graph=True)}
+# Each lever alone on top of "before" (physics-only microbenchmarks; "world" needs the grid).
+LEVERS = {
+    "before": {},
+    "dt 0.025 x 4, implicitfast": dict(timestep=0.025, substeps=4, integrator="implicitfast"),
+    "root at the centre robot": dict(root="centre"),
+    "substeps in one warp call": dict(warp_graph=True),
+    "iterations 2, ls_iterations 3": dict(iterations=2, ls_iterations=3),
+    "iterations 1, ls_iterations 2": dict(iterations=1, ls_iterations=2),
+    "tolerance 1e-4": dict(tolerance=1e-4),
+    "solver CG": dict(solver="CG"),
+}
 
 
 def card() -> str:
@@ -41,72 +62,127 @@ def card() -> str:
   return getattr(dev, "device_kind", dev.platform)
 
 
-def grid_experiment(seeds: int, impl: str, chunk: int, fuse: bool = True):
-  """configs/paper.toml as it is (10^6 steps, its metrics), with the seeds and chunk given."""
+def experiment(variant: dict, impl: str, seeds: int, chunk: int, **over):
+  """configs/paper.toml with a variant's physics and program, the seeds and chunk given."""
   from pimax import config
-  exp = config.load(pathlib.Path(__file__).parents[1] / "configs" / "paper.toml")
-  data = exp.to_dict()
-  data.update(seeds=seeds, impl=impl, chunk=chunk, fuse=fuse)
-  data["metrics"].update(log_every=min(chunk, data["metrics"]["log_every"]),
-                         coverage_window=min(chunk, data["metrics"]["coverage_window"]))
+  data = config.load(ROOT / "configs" / "paper.toml").to_dict()
+  data.update(seeds=seeds, impl=impl, chunk=chunk, warp_graph=variant["warp_graph"], **over)
+  if variant["fuse"]:
+    data["fuse"] = variant["fuse"]
+  data["physics"] = dict(data["physics"], **variant["physics"])
+  data["metrics"].update(log_every=None, coverage_window=None)
   return config.from_dict(data)
 
 
-def bench_grid(seeds: int, impl: str, chunk: int, chunks: int, fuse: bool = True) -> dict:
-  """Times the paper grid's program: build + compile + first chunk, then `chunks` chunks;
-  one orbax checkpoint of the whole grid is timed too (a paper run writes 10)."""
-  import jax
-  import orbax.checkpoint as ocp
-  from pimax.engine import runner
-  exp = grid_experiment(seeds, impl, chunk, fuse)
-  t0 = time.perf_counter()
-  e = runner.Experiment(exp, pathlib.Path("/tmp/pimax-grid"), quiet=True)
-  states = e.fresh_states()
+def params_of(variant: dict):
+  from pimax.chain.params import ChainParams
+  return dataclasses.replace(ChainParams(), **variant["physics"])
 
-  advance = lambda states: e.advance(states)[0]
-  states = advance(states)
+
+def bench_engine(exp, chunks: int = 3, save: bool = True) -> dict:
+  """Build + compile + first chunk, then ``chunks`` timed chunks and one orbax save; the
+  wall time of the experiment's full length projected from them."""
+  import jax
+  from pimax.engine import api, checkpoint, program
+  t0 = time.perf_counter()
+  plan = api.make_plan(exp)
+  engine = program.build(plan)
+  state, _ = engine.advance(engine.init())
+  jax.block_until_ready([s.t for s in state.runs])
   first = time.perf_counter() - t0
   times = []
   for _ in range(chunks):
     t1 = time.perf_counter()
-    states = advance(states)
+    state, _ = engine.advance(state)
+    jax.block_until_ready([s.t for s in state.runs])
     times.append(time.perf_counter() - t1)
-  per_step = float(np.median(times)) / chunk
-  out = pathlib.Path(f"/tmp/pimax-grid-ckpt-{time.time_ns()}")
-  mngr = ocp.CheckpointManager(out, options=ocp.CheckpointManagerOptions(create=True))
-  t1 = time.perf_counter()
-  e.save(mngr, 1, states)
-  mngr.wait_until_finished()
-  save_s = time.perf_counter() - t1
-  mngr.close()
+  per_step = float(np.median(times)) / exp.chunk
+  save_s = 0.0
+  if save:
+    d = pathlib.Path(f"/tmp/pimax-bench-{time.time_ns()}")
+    mngr = checkpoint.manager(d)
+    t1 = time.perf_counter()
+    checkpoint.save(mngr, exp.chunk, engine, state)
+    mngr.wait_until_finished()
+    save_s = time.perf_counter() - t1
+    mngr.close()
   n_ckpt = exp.steps // exp.checkpoint_every
-  wall = first + per_step * (exp.steps - chunk) + n_ckpt * save_s
-  failed = int(sum((np.asarray(s.failed_at) >= 0).sum() for s in states))
-  return dict(configs=[c.label for c in e.cohorts], seeds=seeds, runs=len(e.runs), impl=impl,
-              program=e.layout["program"], chunk=chunk, compile_and_first_chunk_s=first, chunk_s=times,
-              control_step_latency_us=per_step * 1e6, checkpoint_save_s=save_s, checkpoints=n_ckpt,
-              steps=exp.steps, projected_wall_s=wall, failed_runs=failed,
-              basis=f"compile + first chunk measured, then median of {chunks} chunks of {chunk} steps x "
-                    f"the remaining {exp.steps - chunk} steps, + {n_ckpt} x one measured checkpoint save")
+  failed = int(sum((np.asarray(s.failed_at) >= 0).sum() for s in state.runs))
+  runs = len(plan.runs)
+  return dict(configs=[c.label for c in plan.cohorts], runs=runs, impl=plan.impl, worlds=plan.layout()["worlds"],
+              programs=len(plan.programs), chunk=exp.chunk, substeps=plan.cohorts[0].params.substeps,
+              compile_and_first_chunk_s=first, chunk_s=times, control_step_latency_us=per_step * 1e6,
+              run_steps_per_s=runs / per_step, checkpoint_save_s=save_s, checkpoints=n_ckpt, steps=exp.steps,
+              projected_wall_s=first + per_step * (exp.steps - exp.chunk) + n_ckpt * save_s, failed_runs=failed,
+              basis=f"measured: build + compile + first chunk, the median of {chunks} chunks of {exp.chunk} steps, "
+                    f"one checkpoint save; projected: x the remaining {exp.steps - exp.chunk:,} steps + {n_ckpt} saves")
+
+
+def c_wall_for(runs_by_robots: dict, c_rows: list, steps: int, substeps: int) -> float:
+  """Seconds MuJoCo C (its measured physics steps/s per chain length) needs for the runs'
+  physics: sum over chain lengths of runs x steps x substeps / rate."""
+  rate = {r["robots"]: r["physics_steps_per_s"] for r in c_rows}
+  return sum(n * steps * substeps / rate[r] for r, n in runs_by_robots.items())
+
+
+def trace_stats(trace_dir: pathlib.Path) -> dict:
+  """GPU kernels, copies, busy time and span from a jax.profiler perfetto trace: the events on
+  the GPU device's stream threads (its "XLA Ops" / "XLA Modules" lines repeat them)."""
+  import gzip
+  files = sorted(trace_dir.rglob("perfetto_trace.json.gz")) or sorted(trace_dir.rglob("*.trace.json.gz"))
+  if not files:
+    return dict(error=f"no trace file under {trace_dir}")
+  data = json.loads(gzip.open(files[-1]).read())
+  events = data["traceEvents"] if isinstance(data, dict) else data
+  pname = {e["pid"]: str(e.get("args", {}).get("name", "")) for e in events
+           if e.get("ph") == "M" and e.get("name") == "process_name"}
+  tname = {(e["pid"], e.get("tid")): str(e.get("args", {}).get("name", "")) for e in events
+           if e.get("ph") == "M" and e.get("name") == "thread_name"}
+  gpu = {pid for pid, n in pname.items() if "GPU" in n.upper() and "CPU" not in n.upper() and "HOST" not in n.upper()}
+  streams = {k for k, n in tname.items() if k[0] in gpu and n.lower().startswith("stream")}
+  spans = [e for e in events if e.get("ph") == "X" and "dur" in e and (e.get("pid"), e.get("tid")) in streams]
+  threads: dict = {}
+  for e in events:
+    if e.get("ph") == "X" and e.get("pid") in gpu:
+      key = tname.get((e["pid"], e.get("tid")), str(e.get("tid")))
+      threads[key] = threads.get(key, 0) + 1
+  info = dict(file=str(files[-1]), gpu_processes=[pname[p] for p in gpu], events_per_gpu_thread=threads)
+  if not spans:
+    return dict(info, error="no GPU stream events in the trace")
+  kernels = [e for e in spans if not str(e.get("name", "")).lower().startswith(("memcpy", "memset"))]
+  ivals = sorted((float(e["ts"]), float(e["ts"]) + float(e["dur"])) for e in spans)
+  busy, (cur_s, cur_e) = 0.0, ivals[0]
+  for s, e in ivals[1:]:
+    if s > cur_e:
+      busy += cur_e - cur_s
+      cur_s, cur_e = s, e
+    else:
+      cur_e = max(cur_e, e)
+  busy += cur_e - cur_s
+  names: dict = {}
+  for e in kernels:
+    names[e["name"]] = names.get(e["name"], 0.0) + float(e["dur"])
+  top = sorted(names.items(), key=lambda kv: -kv[1])[:15]
+  return dict(info, gpu_events=len(spans), kernels=len(kernels), copies=len(spans) - len(kernels), busy_us=busy,
+              span_us=ivals[-1][1] - ivals[0][0], top_kernels_us=top)
 
 
 def main():
-  ap = argparse.ArgumentParser()
-  ap.add_argument("--impl", default="jax", choices=["jax", "warp"])
-  ap.add_argument("--threads", type=int, default=os.cpu_count())
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--impl", default="auto", choices=["auto", "jax", "warp"])
+  ap.add_argument("--variants", default="before,after")
+  ap.add_argument("--threads", type=int, default=os.cpu_count(), help="MuJoCo C threads")
   ap.add_argument("--runs", type=int, default=4096, help="runs of the engine cohort")
-  ap.add_argument("--grid-seeds", type=int, default=32)
-  ap.add_argument("--grid-chunk", type=int, default=100)
-  ap.add_argument("--unfused", action="store_true", help="also time the grid one cohort after another")
+  ap.add_argument("--grid-seeds", type=int, default=16)
+  ap.add_argument("--chunk", type=int, default=100, help="control steps per timed chunk")
   ap.add_argument("--batches", default="1,32,256,1024,4096,16384,65536")
   ap.add_argument("--chain-batch", type=int, default=4096)
   ap.add_argument("--chains", default="1,2,3,4,5,6,7,8")
-  ap.add_argument("--levers", default="iterations=2+ls_iterations=3;iterations=1+ls_iterations=2;"
-                                      "solver=CG;timestep=0.02+substeps=5")
-  ap.add_argument("--lever-batches", default="32,4096")
-  ap.add_argument("--sections", default="mujoco_c,engine,paper_grid,batch,chain,levers")
+  ap.add_argument("--lever-batch", type=int, default=32)
+  ap.add_argument("--sections", default="mujoco_c,paper_grid,single_run,engine,levers,batch,chain")
   ap.add_argument("--budget-s", type=float, default=1e9, help="skip sections once this much time is spent")
   ap.add_argument("--control-steps", type=int, default=5, help="control steps per timed physics call")
+  ap.add_argument("--trace-dir", type=pathlib.Path, default=pathlib.Path("/tmp/pimax-trace"))
   ap.add_argument("--out", type=pathlib.Path, default=None)
   ap.add_argument("--plot", nargs="*", type=pathlib.Path, default=None, help="only plot these JSON files")
   args = ap.parse_args()
@@ -117,19 +193,22 @@ def main():
 
   import jax
   import mujoco
-  import engine as engine_bench
   import physics as physics_bench
-  from pimax.world import chain
+  from pimax.engine import plan as plan_mod
 
   t_start = time.perf_counter()
   device = card()
-  out = args.out or pathlib.Path("results/bench") / f"compare_{device.replace(' ', '_')}_{args.impl}.json"
+  impl = plan_mod.resolve_impl(args.impl, jax.default_backend())
+  out = args.out or ROOT / "results" / "bench" / f"compare_{device.replace(' ', '_')}.json"
   out.parent.mkdir(parents=True, exist_ok=True)
-  params = chain.ChainParams()
-  res = dict(card=device, impl=args.impl, platform=jax.devices()[0].platform, host_cpus=os.cpu_count(),
-             threads=args.threads, jax=jax.__version__, mujoco=mujoco.__version__,
-             python=platform.python_version(), substeps=params.substeps, timestep=params.timestep,
-             command="python " + " ".join(sys.argv), skipped=[])
+  res = json.loads(out.read_text()) if out.is_file() else {}
+  res.update(card=device, impl=impl, platform=jax.devices()[0].platform, host_cpus=os.cpu_count(), threads=args.threads,
+             jax=jax.__version__, mujoco=mujoco.__version__, python=platform.python_version(),
+             variants={k: VARIANTS[k] for k in args.variants.split(",")},
+             command="python benchmarks/compare.py " + " ".join(sys.argv[1:]))
+  res.setdefault("skipped", [])
+  variants = args.variants.split(",")
+  ints = lambda s: [int(x) for x in s.split(",") if x]
 
   def save():
     res["elapsed_s"] = time.perf_counter() - t_start
@@ -146,100 +225,158 @@ def main():
     print(f"== {name}", flush=True)
     return True
 
-  ints = lambda s: [int(x) for x in s.split(",") if x]
   if section("mujoco_c"):
-    res["mujoco_c"] = [physics_bench.bench_c(r, 1024, 20, params, args.threads) for r in ints(args.chains)]
+    lengths = sorted(set(ints(args.chains)) | {1, 3, 5})  # the grid's chain lengths always
+    res["mujoco_c"] = {v: [physics_bench.bench_c(r, 1024, 20, params_of(VARIANTS[v]), args.threads)
+                           for r in lengths] for v in variants}
     save()
-  c5 = next((row for row in res.get("mujoco_c", []) if row["robots"] == 5), None)
-  if section("engine"):
-    row = engine_bench.bench(5, "split", 4, args.runs, 100, 3, args.impl)
-    res["engine"] = row
-    if c5 is not None:
-      c_run_steps = c5["physics_steps_per_s"] / params.substeps
-      res["mujoco_c_run_steps_per_s"] = c_run_steps
-      res["ratio_vs_mujoco_c"] = row["run_steps_per_s"] / c_run_steps
-      print(f"ratio_vs_mujoco_c = {res['ratio_vs_mujoco_c']:.2f}", flush=True)
-    save()
+  c_rows = res.get("mujoco_c", {})
   if section("paper_grid"):
-    res["paper_grid"] = bench_grid(args.grid_seeds, args.impl, args.grid_chunk, 3)
-    res["paper_grid_wall_s"] = res["paper_grid"]["projected_wall_s"]
-    print(f"paper_grid_wall_s = {res['paper_grid_wall_s']:.0f}", flush=True)
+    res.setdefault("paper_grid", {})
+    for v in variants:
+      exp = experiment(VARIANTS[v], impl, args.grid_seeds, args.chunk)
+      row = bench_engine(exp)
+      if v in c_rows:
+        per_r = {}
+        for r in exp.robots:
+          per_r[r] = len(exp.control) * len(exp.seed_list)
+        row["mujoco_c_wall_s"] = c_wall_for(per_r, c_rows[v], exp.steps, params_of(VARIANTS[v]).substeps)
+        row["vs_mujoco_c"] = row["mujoco_c_wall_s"] / row["projected_wall_s"]
+      res["paper_grid"][v] = row
+      print(v, {k: row[k] for k in ("control_step_latency_us", "compile_and_first_chunk_s", "projected_wall_s")}, flush=True)
+      save()
+    if "after" in res["paper_grid"]:
+      res["paper_grid_wall_s"] = res["paper_grid"]["after"]["projected_wall_s"]
+      res["paper_grid_vs_mujoco_c"] = res["paper_grid"]["after"].get("vs_mujoco_c")
     save()
-    if args.unfused:
-      res["paper_grid_unfused"] = bench_grid(args.grid_seeds, args.impl, args.grid_chunk, 2, fuse=False)
+  if section("single_run"):
+    res.setdefault("single_run", {})
+    for v in variants:
+      exp = experiment(VARIANTS[v], impl, 1, args.chunk, robots=[5], control=["split"])
+      res["single_run"][v] = bench_engine(exp)
+      print(v, res["single_run"][v]["control_step_latency_us"], flush=True)
       save()
-  if section("batch"):
-    res["batch"] = []
-    for b in ints(args.batches):
-      res["batch"].append(physics_bench.bench_mjx(5, b, args.control_steps, params, args.impl))
-      print(res["batch"][-1], flush=True)
+    if "after" in res["single_run"]:
+      res["single_run_wall_s"] = res["single_run"]["after"]["projected_wall_s"]
+    save()
+  if section("engine"):
+    res.setdefault("engine", {})
+    for v in variants:
+      exp = experiment(VARIANTS[v], impl, args.runs, args.chunk, robots=[5], control=["split"])
+      row = bench_engine(exp, save=False)
+      if v in c_rows:
+        c5 = next(r for r in c_rows[v] if r["robots"] == 5)
+        row["mujoco_c_run_steps_per_s"] = c5["physics_steps_per_s"] / params_of(VARIANTS[v]).substeps
+        row["ratio_vs_mujoco_c"] = row["run_steps_per_s"] / row["mujoco_c_run_steps_per_s"]
+      res["engine"][v] = row
+      print(v, row.get("ratio_vs_mujoco_c"), flush=True)
       save()
-  if section("chain"):
-    res["chain"] = []
-    for r in ints(args.chains):
-      res["chain"].append(physics_bench.bench_mjx(r, args.chain_batch, args.control_steps, params, args.impl))
-      print(res["chain"][-1], flush=True)
-      save()
+    if "after" in res["engine"]:
+      res["ratio_vs_mujoco_c"] = res["engine"]["after"].get("ratio_vs_mujoco_c")
+    save()
   if section("levers"):
     res["levers"] = []
-    for spec in [""] + args.levers.split(";"):
-      over = {k: type(getattr(params, k))(v) for k, v in (kv.split("=") for kv in spec.split("+") if kv)}
-      p = dataclasses.replace(params, **over)
-      for b in ints(args.lever_batches):
+    base = params_of(BEFORE)
+    for name, over in LEVERS.items():
+      if time.perf_counter() - t_start > args.budget_s:
+        res["skipped"].append(f"lever {name}")
+        continue
+      graph = over.get("warp_graph", False)
+      p = dataclasses.replace(base, **{k: v for k, v in over.items() if k != "warp_graph"})
+      row = physics_bench.bench_mjx(5, args.lever_batch, args.control_steps, p, impl, graph)
+      row.update(lever=name)
+      res["levers"].append(row)
+      print(name, round(row["latency_us_per_control_step"]), flush=True)
+      save()
+    from pimax import config
+    for v in variants:  # the paper grid's physics: three batches one after another, or one world
+      p, graph = params_of(VARIANTS[v]), VARIANTS[v]["warp_graph"]
+      chains = [(1, 3, 5)] if (VARIANTS[v]["fuse"] or config.Experiment().fuse) == "world" else [1, 3, 5]
+      rows = [physics_bench.bench_mjx(c, 2 * args.grid_seeds, 2, p, impl, graph,
+                                      trace_dir=args.trace_dir / f"{v}_{'_'.join(map(str, physics_bench._chains(c)))}")
+              for c in chains]
+      traces = [trace_stats(pathlib.Path(r["trace_dir"])) for r in rows]
+      phys = 2 * p.substeps
+      res["levers"].append(dict(
+          lever=f"grid physics, {v}", chains=[r["chains"] for r in rows], batch=2 * args.grid_seeds,
+          latency_us_per_control_step=sum(r["latency_us_per_control_step"] for r in rows),
+          kernels_per_physics_step=sum(t.get("kernels", 0) for t in traces) / phys,
+          gpu_busy_us_per_physics_step=sum(t.get("busy_us", 0) for t in traces) / phys,
+          gpu_span_us_per_physics_step=sum(t.get("span_us", 0) for t in traces) / phys, traces=traces))
+      print(res["levers"][-1]["lever"], {k: res["levers"][-1][k] for k in (
+          "latency_us_per_control_step", "kernels_per_physics_step", "gpu_busy_us_per_physics_step")}, flush=True)
+      save()
+  for name, key, values in (("batch", "batch", ints(args.batches)), ("chain", "robots", ints(args.chains))):
+    if not section(name):
+      continue
+    res[name] = {}
+    for v in variants:
+      res[name][v] = []
+      p, graph = params_of(VARIANTS[v]), VARIANTS[v]["warp_graph"]
+      for x in values:
         if time.perf_counter() - t_start > args.budget_s:
-          res["skipped"].append(f"levers {spec or 'default'} batch {b}")
+          res["skipped"].append(f"{name} {v} {x}")
           continue
-        row = physics_bench.bench_mjx(5, b, args.control_steps, p, args.impl)
-        row.update(variant=spec or "default", control_step_latency_us=row["latency_us_per_physics_step"] * p.substeps)
-        res["levers"].append(row)
-        print(row, flush=True)
+        b, r = (x, 5) if name == "batch" else (args.chain_batch, x)
+        row = physics_bench.bench_mjx(r, b, args.control_steps, p, impl, graph)
+        res[name][v].append(row)
+        print(name, v, x, round(row["latency_us_per_control_step"]), flush=True)
         save()
   save()
   print(f"wrote {out} ({res['elapsed_s']:.0f} s)")
-  for png in plot([out]):  # this file alone; --plot combines several
+  summary(res)
+  for png in plot([out]):
     print(f"wrote {png}")
 
 
+def summary(res: dict) -> None:
+  for key in ("paper_grid_wall_s", "paper_grid_vs_mujoco_c", "single_run_wall_s", "ratio_vs_mujoco_c"):
+    if res.get(key) is not None:
+      print(f"{key} = {res[key]:,.2f}")
+  for sec in ("paper_grid", "single_run", "engine"):
+    for v, row in res.get(sec, {}).items():
+      print(f"{sec:<11}{v:<8} {row['control_step_latency_us']:>10,.0f} us/step  compile+first {row['compile_and_first_chunk_s']:6.1f} s"
+            f"  projected {row['projected_wall_s']:>9,.0f} s" + (f"  vs C {row['vs_mujoco_c']:.2f}" if "vs_mujoco_c" in row else "")
+            + (f"  ratio {row['ratio_vs_mujoco_c']:.2f}" if "ratio_vs_mujoco_c" in row else ""))
+
+
 def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
-  """compare_<card>.png: physics throughput and latency vs batch and vs chain length, every
-  impl in the given files, MuJoCo C as reference."""
+  """compare_<card>.png: latency per control step vs batch and vs chain length, before and
+  after, with MuJoCo C's time for the same batch on the host's threads."""
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   data = [json.loads(p.read_text()) for p in paths]
-  fig, ax = plt.subplots(2, 2, figsize=(10, 7.5), constrained_layout=True)
+  fig, ax = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
+  styles = {"before": dict(ls="--", marker="o"), "after": dict(ls="-", marker="s")}
   for d in data:
-    lab = f"MJX {d['impl']}"
-    if d.get("batch"):
-      x = [r["batch"] for r in d["batch"]]
-      ax[0, 0].loglog(x, [r["physics_steps_per_s"] for r in d["batch"]], marker="o", label=lab)
-      ax[0, 1].loglog(x, [r["latency_us_per_physics_step"] for r in d["batch"]], marker="o", label=lab)
-    if d.get("chain"):
-      x = [r["robots"] for r in d["chain"]]
-      ax[1, 0].loglog(x, [r["physics_steps_per_s"] for r in d["chain"]], marker="o",
-                      label=f"{lab}, batch {d['chain'][0]['batch']}")
-      ax[1, 1].loglog(x, [r["latency_us_per_physics_step"] for r in d["chain"]], marker="o",
-                      label=f"{lab}, batch {d['chain'][0]['batch']}")
-  c = next((d["mujoco_c"] for d in data if d.get("mujoco_c")), None)
-  if c:
-    t = data[0]["threads"]
-    for five in (r for r in c if r["robots"] == 5):
-      ax[0, 0].axhline(five["physics_steps_per_s"], color="k", ls="--", lw=0.8, label=f"MuJoCo C, {t} threads")
-    ax[1, 0].loglog([r["robots"] for r in c], [r["physics_steps_per_s"] for r in c], "k--", marker="s",
-                    label=f"MuJoCo C, {t} threads, batch 1024")
-  ax[0, 0].set(xlabel="batch (5-robot chains)", ylabel="physics steps / s", title="throughput vs batch")
-  ax[0, 1].set(xlabel="batch (5-robot chains)", ylabel="µs per batched physics step", title="latency vs batch")
-  ax[1, 0].set(xlabel="robots in the chain", ylabel="physics steps / s", title="throughput vs chain length")
-  ax[1, 1].set(xlabel="robots in the chain", ylabel="µs per batched physics step", title="latency vs chain length")
-  for a in ax[1]:
-    a.set_xticks(range(1, 9), [str(k) for k in range(1, 9)])
-    a.minorticks_off()
-  for a in ax.flat:
-    if a.get_legend_handles_labels()[0]:  # a section may be missing from the files
+    for v, rows in d.get("batch", {}).items():
+      ax[0].loglog([r["batch"] for r in rows], [r["latency_us_per_control_step"] for r in rows],
+                   label=f"MJX {d['impl']}, {v}", **styles.get(v, {}))
+    for v, rows in d.get("chain", {}).items():
+      ax[1].semilogy([r["robots"] for r in rows], [r["latency_us_per_control_step"] for r in rows],
+                     label=f"MJX {d['impl']}, {v}, batch {rows[0]['batch']}", **styles.get(v, {}))
+    for v, rows in d.get("mujoco_c", {}).items():
+      five = next((r for r in rows if r["robots"] == 5), None)
+      if five and d.get("batch", {}).get(v):
+        xs = np.array([r["batch"] for r in d["batch"][v]], float)
+        ax[0].loglog(xs, xs * five["substeps"] / five["physics_steps_per_s"] * 1e6, color="k", lw=0.8,
+                     label=f"MuJoCo C, {d['threads']} threads, {v}", **{k: s for k, s in styles.get(v, {}).items() if k == "ls"})
+      if d.get("chain", {}).get(v):
+        b = d["chain"][v][0]["batch"]
+        ax[1].semilogy([r["robots"] for r in rows], [b * r["substeps"] / r["physics_steps_per_s"] * 1e6 for r in rows],
+                       color="k", lw=0.8, label=f"MuJoCo C, {d['threads']} threads, {v}, batch {b}",
+                       **{k: s for k, s in styles.get(v, {}).items() if k == "ls"})
+  ax[0].set(xlabel="worlds in the batch (5-robot chains)", ylabel="µs per control step (0.1 s simulated)",
+            title="latency vs batch")
+  ax[1].set(xlabel="robots in the chain", ylabel="µs per control step (0.1 s simulated)", title="latency vs chain length")
+  ax[1].set_xticks(range(1, 9))
+  for a in ax:
+    if a.get_legend_handles_labels()[0]:
       a.legend(fontsize=7)
-  fig.suptitle(f"{data[0]['card']}, jax {data[0]['jax']}, mujoco {data[0]['mujoco']}", fontsize=9)
-  impls = "" if len(data) > 1 else f"_{data[0]['impl']}"
-  out = paths[0].parent / f"compare_{data[0]['card'].replace(' ', '_')}{impls}.png"
+  d0 = data[0]
+  fig.suptitle(f"{d0['card']}, jax {d0['jax']}, mujoco {d0['mujoco']}, physics only", fontsize=9)
+  out = paths[0].with_suffix(".png")
   fig.savefig(out, dpi=110)
   plt.close(fig)
   return [out]

@@ -1,18 +1,16 @@
-"""Physics-only throughput: MJX (vmapped, jitted) vs plain multi-threaded MuJoCo C.
+"""Physics only: MJX (vmapped, jitted) and plain multi-threaded MuJoCo C on the same world.
 
-Not a test. Prints a table and writes JSON (default results/bench/physics_<device>.json).
+Not a test. Used by compare.py; on its own it prints a table:
 
   python benchmarks/physics.py --batches 1,64,256 --robots 1,5          # CPU
-  python benchmarks/physics.py --batches 1,256,4096,16384 --robots 1,3,5 # GPU
+  python benchmarks/physics.py --batches 1,256,4096 --robots 1,3,5 --impl warp
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import os
-import pathlib
-import platform
 import time
 
 import jax
@@ -21,14 +19,24 @@ import mujoco
 import numpy as np
 from mujoco import mjx, rollout
 
-from pimax.world import chain, step
+from pimax.chain import model as chain, step
+from pimax.chain.params import ChainParams
 
 
-def bench_mjx(n_robots: int, batch: int, control_steps: int, params: chain.ChainParams, impl: str,
-              repeats: int = 3):
-  m = chain.build(n_robots, params)
+def _chains(chains) -> tuple:
+  return (chains,) if isinstance(chains, int) else tuple(chains)
+
+
+def bench_mjx(chains, batch: int, control_steps: int, params: ChainParams, impl: str, warp_graph: bool = True,
+              repeats: int = 3, trace_dir=None) -> dict:
+  """One world of ``chains`` (a chain length, or several sharing a world), ``batch`` worlds,
+  random commands: µs per batched control step and physics steps per second. With
+  ``trace_dir``, one more call runs under jax.profiler and its trace is kept there."""
+  chains = _chains(chains)
+  n_robots = sum(chains)
+  m = chain.build(chains, params)
   mm = step.put_model(m, impl=impl)
-  one = step.make_step(m, n_robots, params)
+  one = step.make_step(m, chains, params, warp_graph)
   d0 = step.make_data(m, mm, n_robots, batch)
 
   def run(data, key):
@@ -55,14 +63,26 @@ def bench_mjx(n_robots: int, batch: int, control_steps: int, params: chain.Chain
     jax.block_until_ready(s)
     times.append(time.perf_counter() - t0)
   t = float(np.median(times))
-  assert np.all(np.isfinite(np.asarray(s))), "NaN in MJX state"
+  finite = bool(np.all(np.isfinite(np.asarray(s))))
   phys = control_steps * params.substeps
-  return dict(engine=f"mjx-{impl}", robots=n_robots, batch=batch, physics_steps_per_s=batch * phys / t,
-              latency_us_per_physics_step=t / phys * 1e6, first_call_s=compile_s, timed_s=t)
+  row = dict(engine=f"mjx-{impl}", chains=list(chains), robots=n_robots, batch=batch, substeps=params.substeps,
+             warp_graph=warp_graph, physics_steps_per_s=batch * phys / t, latency_us_per_physics_step=t / phys * 1e6,
+             latency_us_per_control_step=t / control_steps * 1e6, first_call_s=compile_s, timed_s=t, finite=finite)
+  if trace_dir is not None:
+    import pathlib
+    trace_dir = pathlib.Path(trace_dir)
+    trace_dir.mkdir(parents=True, exist_ok=True)
+    with jax.profiler.trace(str(trace_dir), create_perfetto_trace=True):
+      data, key, s = fn(data, key)
+      jax.block_until_ready(s)
+    row["trace_dir"] = str(trace_dir)
+  return row
 
 
-def bench_c(n_robots: int, batch: int, control_steps: int, params: chain.ChainParams, nthread: int):
-  m = chain.build(n_robots, params)
+def bench_c(chains, batch: int, control_steps: int, params: ChainParams, nthread: int) -> dict:
+  """MuJoCo C (`mujoco.rollout`, ``nthread`` threads) on the same world, same dt and substeps."""
+  chains = _chains(chains)
+  m = chain.build(chains, params)
   datas = [mujoco.MjData(m) for _ in range(nthread)]
   d = datas[0]
   mujoco.mj_forward(m, d)
@@ -81,9 +101,9 @@ def bench_c(n_robots: int, batch: int, control_steps: int, params: chain.ChainPa
       r.rollout([m] * batch, datas, init, ctrl, nstep=nstep)
       times.append(time.perf_counter() - t0)
   t = float(np.median(times))
-  return dict(engine=f"mujoco-c-{nthread}t", robots=n_robots, batch=batch,
-              physics_steps_per_s=batch * nstep / t, latency_us_per_physics_step=t / nstep * 1e6 * nthread / batch
-              if batch >= nthread else t / nstep * 1e6, timed_s=t)
+  return dict(engine=f"mujoco-c-{nthread}t", chains=list(chains), robots=sum(chains), batch=batch,
+              substeps=params.substeps, threads=nthread, physics_steps_per_s=batch * nstep / t,
+              us_per_physics_step_per_core=t / nstep / batch * 1e6 * nthread, timed_s=t)
 
 
 def main():
@@ -94,29 +114,18 @@ def main():
   ap.add_argument("--c-batch", type=int, default=1024)
   ap.add_argument("--threads", type=int, default=os.cpu_count())
   ap.add_argument("--impl", default="jax")
-  ap.add_argument("--out", type=pathlib.Path, default=None)
+  ap.add_argument("--physics", default="", help="ChainParams overrides, e.g. timestep=0.02,substeps=5")
   args = ap.parse_args()
-  params = chain.ChainParams()
-  dev = jax.devices()[0]
-  device = getattr(dev, "device_kind", dev.platform)
+  over = {k: type(getattr(ChainParams(), k))(v) for k, v in (kv.split("=") for kv in args.physics.split(",") if kv)}
+  params = dataclasses.replace(ChainParams(), **over)
   rows = []
   for r in (int(x) for x in args.robots.split(",")):
     rows.append(bench_c(r, args.c_batch, args.control_steps, params, args.threads))
-    print(rows[-1], flush=True)
     for b in (int(x) for x in args.batches.split(",")):
       rows.append(bench_mjx(r, b, args.control_steps, params, args.impl))
-      print(rows[-1], flush=True)
-  print(f"\n{'engine':<16}{'robots':>7}{'batch':>8}{'steps/s':>14}{'us/step':>10}")
+  print(f"{'engine':<16}{'robots':>7}{'batch':>8}{'physics steps/s':>17}")
   for row in rows:
-    print(f"{row['engine']:<16}{row['robots']:>7}{row['batch']:>8}{row['physics_steps_per_s']:>14,.0f}"
-          f"{row['latency_us_per_physics_step']:>10.1f}")
-  out = args.out or pathlib.Path("results/bench") / f"physics_{device.replace(' ', '_')}.json"
-  out.parent.mkdir(parents=True, exist_ok=True)
-  meta = dict(device=device, platform=dev.platform, host_cpus=os.cpu_count(), threads=args.threads,
-              jax=jax.__version__, mujoco=mujoco.__version__, python=platform.python_version(),
-              substeps=params.substeps, timestep=params.timestep, control_steps=args.control_steps)
-  out.write_text(json.dumps(dict(meta=meta, rows=rows), indent=2))
-  print(f"wrote {out}")
+    print(f"{row['engine']:<16}{row['robots']:>7}{row['batch']:>8}{row['physics_steps_per_s']:>17,.0f}")
 
 
 if __name__ == "__main__":

@@ -18,8 +18,17 @@ class CliError(ValueError):
   pass
 
 
+class _Defaults(argparse.ArgumentDefaultsHelpFormatter):
+  """Shows every option's default, unless its help already says it."""
+
+  def _get_help_string(self, action):
+    if "(default:" in (action.help or ""):
+      return action.help
+    return super()._get_help_string(action)
+
+
 def _parser() -> argparse.ArgumentParser:
-  fmt = argparse.ArgumentDefaultsHelpFormatter
+  fmt = _Defaults
   parser = argparse.ArgumentParser(prog="pimax", description=__doc__, formatter_class=fmt)
   parser.add_argument("--version", action="version", version=f"pimax {pimax.__version__}")
   sub = parser.add_subparsers(dest="cmd", required=True, metavar="COMMAND")

@@ -89,8 +89,9 @@ class Experiment:
   keep_period: int = 0  # also keep every checkpoint at a multiple of this step (branch points); 0: none
   sensor_noise: Any = 0.0  # sd of Gaussian noise on each sensor value before binning; a list sweeps
   impl: str = "auto"  # MJX implementation: "jax", "warp", or "auto" (warp on a GPU, jax on a CPU)
-  fuse: str = "length"  # "none": a program per cohort; "length": one program, one MJX batch per
+  fuse: str = "world"  # "none": a program per cohort; "length": one program, one MJX batch per
   #                       chain length; "world": chains of every length in one MJX world
+  warp_graph: bool = True  # impl warp: a control step's substeps in one FFI call and captured graph
   learning: Learning = dataclasses.field(default_factory=Learning)
   metrics: Metrics = dataclasses.field(default_factory=Metrics)
   init: Init = dataclasses.field(default_factory=Init)

@@ -91,34 +91,17 @@ def test_driving_straight_does_not_slip_and_turning_in_place_works():
 
 @pytest.mark.parametrize("n_robots", [1, 3, 5])
 def test_random_actions_stay_sane(n_robots):
-  m = chain.build(n_robots)
-  idx = chain.indices(m, n_robots)
-  d = mujoco.MjData(m)
-  rng = np.random.default_rng(n_robots)
-  # Bias the commands so the chain travels and meets the walls too.
-  bias = np.tile([1.0, 0.8], n_robots) * 0.5
-  half = P.arena_side / 2
-  worst_hinge, worst_xy, z_lo, z_hi = 0.0, 0.0, np.inf, -np.inf
-  for k in range(10_000):
-    a = np.clip(rng.uniform(-1, 1, 2 * n_robots) + (bias if k % 2000 < 1500 else -bias), -1, 1)
-    d.ctrl[:] = a * P.v_max
-    for _ in range(P.substeps):
-      mujoco.mj_step(m, d)
-    if n_robots > 1:
-      worst_hinge = max(worst_hinge, np.abs(d.qpos[list(idx.link_qpos)]).max())
-    xy = d.xpos[list(idx.robot_body), :2]
-    worst_xy = max(worst_xy, np.abs(xy).max())
-    z = d.xpos[list(idx.robot_body), 2]
-    z_lo, z_hi = min(z_lo, z.min()), max(z_hi, z.max())
-  assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+  """10^4 control steps of biased random commands (the chain travels and meets the walls)."""
+  s = probe.sanity(P, n_robots, seed=n_robots)
+  assert s["finite"]
   # Soft MuJoCo limit (time constant 0.02 s): measured overshoot <= 0.04 rad under impacts.
-  assert worst_hinge <= 0.9 + 0.05, worst_hinge
-  assert worst_xy <= half - P.body_diameter / 2 + 0.01, worst_xy
+  assert s["max_hinge"] <= 0.9 + 0.05, s
+  assert s["max_xy"] <= P.arena_side / 2 - P.body_diameter / 2 + 0.01, s
   # On the floor: the disc centre stays at axle height within 2 mm (contact softness).
-  assert abs(z_lo - P.wheel_radius) < 2e-3 and abs(z_hi - P.wheel_radius) < 2e-3
-  # Upright: every body's z axis points up (no flips).
-  zaxes = d.xmat[list(idx.robot_body)].reshape(-1, 3, 3)[:, 2, 2]
-  assert np.all(zaxes > 0.999)
+  assert abs(s["z_lo"] - P.wheel_radius) < 2e-3 and abs(s["z_hi"] - P.wheel_radius) < 2e-3, s
+  assert s["min_up"] > 0.999  # upright: every body's z axis points up (no flips)
+  if n_robots > 1:
+    assert s["max_hinge"] > 0.5  # the commands did bend the chain
 
 
 def test_walls_stop_the_robot():
@@ -199,7 +182,7 @@ def test_rooting_at_the_centre_robot_is_the_same_mechanism():
   (0.6, 1.0, 1.1 mm at dt 0.01, 0.002, 0.0005 s). Statistical equivalence over seeds is in
   benchmarks/fidelity.py."""
   acts = np.random.default_rng(0).uniform(-1, 1, (10, 10))
-  front = chain.build(5, P)
+  front = chain.build(5, ChainParams(root="front"))
   centre = chain.build(5, ChainParams(root="centre"))
   assert np.max(front.body_treeid) == np.max(centre.body_treeid)
   depth = lambda m: max(_depth(m, b) for b in range(m.nbody))

@@ -126,9 +126,10 @@ def mjcf(chains: int | Sequence[int], params: ChainParams = ChainParams()) -> st
             f'ctrllimited="true" ctrlrange="{-p.v_max:.6g} {p.v_max:.6g}"/>')
   nl = "\n    "
   name = "_".join(map(str, chains))
+  tol = "" if p.tolerance == 1e-8 else f' tolerance="{p.tolerance:.6g}"'  # MuJoCo's default: the MJCF as before
   return f"""<mujoco model="pimax_chain_{name}">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{p.timestep:.6g}" iterations="{p.iterations}" ls_iterations="{p.ls_iterations}"
+  <option timestep="{p.timestep:.6g}" iterations="{p.iterations}" ls_iterations="{p.ls_iterations}"{tol}
           solver="{p.solver}" integrator="{p.integrator}" cone="pyramidal" jacobian="dense">
     <flag eulerdamp="disable"/>
   </option>

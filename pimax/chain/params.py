@@ -35,9 +35,10 @@ class ChainParams:
   substeps: int = 10  # physics steps per control step (timestep * substeps: the 0.1 s control period)
   iterations: int = 4  # constraint solver iterations
   ls_iterations: int = 6  # line-search iterations
+  tolerance: float = 1e-8  # solver tolerance (MuJoCo's default): iterations stop early below it
   solver: str = "Newton"
   integrator: str = "Euler"
-  root: str = "front"  # which robot carries the planar base: "front" (robot 0) or "centre" (r // 2)
+  root: str = "centre"  # which robot carries the planar base: "centre" (r // 2, a shallower tree) or "front" (0)
 
   @property
   def control_dt(self) -> float:
@@ -53,7 +54,7 @@ class ChainParams:
 FIELDS = tuple(f.name for f in dataclasses.fields(ChainParams))
 # Static fields change the compiled program (or, for arena_side, the coverage grid), not just
 # numbers in it: one value per experiment, never a sweep axis.
-STATIC = ("substeps", "iterations", "ls_iterations", "solver", "integrator", "arena_side", "root")
+STATIC = ("substeps", "iterations", "ls_iterations", "tolerance", "solver", "integrator", "arena_side", "root")
 SOLVERS = ("Newton", "CG")
 INTEGRATORS = ("Euler", "implicitfast")
 ROOTS = ("front", "centre")
@@ -70,7 +71,7 @@ def validate(params: ChainParams) -> None:
   for name in positive:
     if not getattr(params, name) > 0:
       raise ValueError(f"physics.{name}={getattr(params, name)}: must be > 0")
-  for name in ("armature", "link_gap", "friction"):
+  for name in ("armature", "link_gap", "friction", "tolerance"):
     if getattr(params, name) < 0:
       raise ValueError(f"physics.{name}={getattr(params, name)}: must be >= 0")
   for name in ("substeps", "iterations", "ls_iterations"):

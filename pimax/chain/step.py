@@ -36,7 +36,9 @@ def put_model(model: mujoco.MjModel, impl: str = "jax"):
   """
   if impl == "warp":
     import warp
-    warp.config.quiet = True  # no line per kernel module loaded
+    warp.config.quiet = True  # no start-up banner, no line per kernel module loaded
+    if hasattr(warp, "LOG_WARNING"):
+      warp.config.log_level = warp.LOG_WARNING
   mx = mjx.put_model(model, device=jax.local_devices()[0], impl=impl)
   if impl == "warp":
     ot = _overflow_type()
@@ -89,8 +91,9 @@ def chain_indices(model: mujoco.MjModel, chains: Sequence[int]) -> list[chain_mo
   return [chain_model.indices(model, n, k, len(chains)) for k, n in enumerate(chains)]
 
 
-def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainParams):
-  """Builds the one-world control step.
+def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainParams, warp_graph: bool = True):
+  """Builds the one-world control step. With MJX-Warp and ``warp_graph``, a control step's
+  substeps run in one FFI call (`warp_multistep`) instead of one call each.
 
   Returns:
     ``step(mjx_model, data, actions)`` where ``actions`` is (2 R,) in [-1, 1] (R robots in
@@ -112,11 +115,10 @@ def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainP
     # v_max from the model (the actuators' ctrlrange), so a v_max sweep batches like any field.
     v_max = mjx_model.actuator_ctrlrange[0, 1]
     data = data.replace(ctrl=jnp.clip(actions, -1.0, 1.0) * v_max)
-
-    def sub(d, _):
-      return mjx.step(mjx_model, d), None
-
-    data, _ = jax.lax.scan(sub, data, None, length=substeps)
+    if warp_graph and mjx_model.impl == mjx.Impl.WARP:
+      data = warp_multistep(substeps)(mjx_model, data)
+    else:
+      data, _ = jax.lax.scan(lambda d, _: (mjx.step(mjx_model, d), None), data, None, length=substeps)
     sensors = jnp.clip(data.qvel[wheel_dofs] / v_max, -1.0, 1.0)
     return data, sensors, data.xpos[centres, :2]
 
@@ -181,3 +183,51 @@ def _layout(alone: mujoco.MjModel, world: mujoco.MjModel, pre: str) -> np.ndarra
   if offset != state_size(world) or len(out) != state_size(alone):
     raise ValueError("state_map: the integration state has components this map does not know")
   return out
+
+
+# ------------------------------------------------------------------ MJX-Warp: substeps in one call
+
+_MULTISTEP: dict = {}
+
+
+def warp_multistep(n: int):
+  """``step_n(mjx_model, data)``: n physics steps of MJX-Warp in one FFI call.
+
+  MJX's warp `step` is one Python FFI call per physics step, whose cost grows with every
+  buffer it passes (the whole mjx.Data); with Warp's graph mode, the kernels of one call are
+  captured once and replayed. Here the shim MJX calls inside the FFI runs MuJoCo Warp's step
+  n times, so a control step is one call and one captured graph of n steps: the same kernels
+  on the same buffers in the same order, bit for bit what n calls compute. (It reuses MJX's
+  generated marshalling by swapping the shim it calls while the function is traced.)
+  """
+  if n in _MULTISTEP:
+    return _MULTISTEP[n]
+  import functools
+  from mujoco.mjx.warp import ffi
+  from mujoco.mjx.warp import forward as mjxw_forward
+  one = mjxw_forward._step_shim  # pylint: disable=protected-access
+
+  @functools.wraps(one)  # the same signature: MJX derives the FFI's buffers from it
+  def shim(*args, **kwargs):
+    for _ in range(n):
+      one(*args, **kwargs)
+
+  def traced(m, d):
+    mjxw_forward._step_shim = shim
+    try:
+      return mjxw_forward._step_jax_impl(m, d)  # pylint: disable=protected-access
+    finally:
+      mjxw_forward._step_shim = one
+
+  @jax.custom_batching.custom_vmap
+  @ffi.marshal_jax_warp_callable
+  def step_n(m, d):
+    return traced(m, d)
+
+  @step_n.def_vmap
+  @ffi.marshal_custom_vmap
+  def step_n_vmap(unused_axis_size, is_batched, m, d):
+    return step_n(m, d), is_batched[1]
+
+  _MULTISTEP[n] = step_n
+  return step_n

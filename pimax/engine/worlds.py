@@ -84,17 +84,17 @@ def build(plan: Plan, group: GroupSpec, mesh) -> World:
   return World(spec=group, impl=impl, mj_model=mj_models[0], model=model,
                model_axes=jax.tree.unflatten(treedef, axes),
                model_specs=jax.tree.unflatten(treedef, [P("runs") if a == 0 else P() for a in axes]),
-               step=make_world_step(mj_models[0], chains, group.params, idx),
+               step=make_world_step(mj_models[0], chains, group.params, idx, plan.exp.warp_graph),
                wheel_cols=tuple(wheel_cols), centre_rows=tuple(centre_rows), robot_rows=tuple(robot_rows),
                state_maps=tuple(maps), state_sizes=sizes, local_batch=local_batch,
                wheels=tuple(a for i in idx for a in i.wheel_qvel),
                data0=chain_step.make_data(mj_models[0], mx[0], group.n_robots, local_batch))
 
 
-def make_world_step(mj_model, chains, params, idx):
+def make_world_step(mj_model, chains, params, idx, warp_graph: bool = True):
   """chain.step.make_step, returning every robot's planar position (R, 2) instead of only the
   centres' (the analysis run keeps them all)."""
-  base = chain_step.make_step(mj_model, chains, params)
+  base = chain_step.make_step(mj_model, chains, params, warp_graph)
   bodies = jnp.asarray([b for i in idx for b in i.robot_body])
 
   def step(mm, data, actions):

@@ -41,34 +41,38 @@ def _minutes(res: R.Results, steps) -> np.ndarray:
 
 
 def intrinsic_pi(path, res: R.Results, pi_logs=None):
-  """Per cohort: intrinsic PI over simulated time (top) and its first 5 minutes (bottom)."""
+  """Per cohort: intrinsic PI over simulated time, and below it the first 5 minutes where the
+  run is longer than 10."""
   cohorts = res.cohorts
   if pi_logs is None:
     pi_logs = [c.arrays()["intrinsic_pi"] for c in cohorts]
-  fig, axes, cols = _grid(len(cohorts), 4.3, 4.6, rows_per=2, gridspec_kw=None)
   log_every = res.exp.metrics.log_every
+  zoom = res.exp.steps * res.control_dt / MIN > 10
+  rows_per = 2 if zoom else 1
+  fig, axes, cols = _grid(len(cohorts), 4.3, 2.6 * rows_per + 0.4, rows_per=rows_per)
   for i, (c, pi) in enumerate(zip(cohorts, pi_logs)):
-    top, bottom = axes[2 * (i // cols)][i % cols], axes[2 * (i // cols) + 1][i % cols]
+    panels = [axes[rows_per * (i // cols) + k][i % cols] for k in range(rows_per)]
     t = _minutes(res, (np.arange(pi.shape[1]) + 1) * log_every)
     mean = pi.mean(-1)  # (runs, L): mean over controllers
     bound = math.log2(c.spec.n_states)
     seed = int(c.spec.runs[0].seed)
-    for ax, keep in ((top, np.ones_like(t, bool)), (bottom, t <= 5.0)):
+    for ax, keep in zip(panels, (np.ones_like(t, bool), t <= 5.0)):
       for k in range(pi.shape[2]):
-        ax.plot(t[keep], pi[0, keep, k], color="0.65", lw=0.6, label=f"each controller, seed {seed}" if k == 0 else None)
-      ax.plot(t[keep], np.nanmedian(mean, 0)[keep], color="k", lw=1.5, label="mean over controllers: median over seeds")
+        ax.plot(t[keep], pi[0, keep, k], color="0.65", lw=0.6, label=f"each controller of seed {seed}" if k == 0 else None)
+      ax.plot(t[keep], np.nanmedian(mean, 0)[keep], color="k", lw=1.5, label="mean over controllers, median over seeds")
       if len(mean) > 1:
         ax.fill_between(t[keep], np.nanpercentile(mean, 10, 0)[keep], np.nanpercentile(mean, 90, 0)[keep],
                         color="k", alpha=0.15, lw=0, label="10-90 % of seeds")
-      ax.axhline(bound, color="tab:red", ls="--", lw=0.8, label=f"bound log2 {c.spec.n_states} = {bound:.2f} bits")
-      ax.set(ylabel="intrinsic PI [bits]", ylim=(0, bound * 1.08))
-    top.set(title=f"{c.label}: {len(mean)} seeds", xlabel="simulated time [min]")
-    bottom.set(title="the first 5 minutes", xlabel="simulated time [min]")
-    if i == 0:
-      top.legend(fontsize=6, loc="lower right")
-  for j in range(len(cohorts), axes.shape[0] // 2 * cols):
-    axes[2 * (j // cols)][j % cols].axis("off")
-    axes[2 * (j // cols) + 1][j % cols].axis("off")
+      ax.axhline(bound, color="tab:red", ls="--", lw=0.8, label="bound log2 S (S sensor states)")
+      ax.set(ylabel="intrinsic PI [bits]", ylim=(0, bound * 1.08), xlabel="simulated time [min]")
+    panels[0].set_title(f"{c.label}: {len(mean)} seeds, bound {bound:.2f} bits")
+    if zoom:
+      panels[1].set_title("the first 5 minutes", fontsize=9)
+  for j in range(len(cohorts), axes.shape[0] // rows_per * cols):
+    for k in range(rows_per):
+      axes[rows_per * (j // cols) + k][j % cols].axis("off")
+  handles, labels = axes[0][0].get_legend_handles_labels()
+  fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=7)
   _save(fig, path)
 
 
@@ -82,8 +86,8 @@ def trajectories(path, res: R.Results):
   for i, c in enumerate(res.cohorts):
     z = c.arrays()
     ax = axes[i // cols][i % cols]
-    ax.plot(*z["traj_tail"][0].T, color="k", lw=0.6, label=f"last {tail_min:.0f} min")
-    ax.plot(*z["traj_head"][0].T, color="tab:orange", lw=0.8, label=f"first {head_min:.0f} min")
+    ax.plot(*z["traj_tail"][0].T, color="k", lw=0.6, label=f"last {tail_min:.3g} min")
+    ax.plot(*z["traj_head"][0].T, color="tab:orange", lw=0.8, label=f"first {head_min:.3g} min")
     ax.add_patch(plt().Rectangle((-side / 2, -side / 2), side, side, fill=False, color="0.4", lw=1))
     ax.set(xlim=(-side / 2 - 0.1, side / 2 + 0.1), ylim=(-side / 2 - 0.1, side / 2 + 0.1), aspect="equal",
            title=f"{c.label}, seed {int(z['seed'][0])}", xlabel="x [m]", ylabel="y [m]")
@@ -126,7 +130,7 @@ def _centres(c) -> list[str]:
   one = [f"{M.bin_centre(k, b):+.2f}" for k in range(b)]
   if c.spec.control == "split":
     return one
-  return [f"{one[l]},{one[r]}" for r, l in (maps.split_index(s, b)[::-1] for s in range(b * b))]
+  return [f"{one[l]}|{one[r]}" for r, l in (maps.split_index(s, b)[::-1] for s in range(b * b))]
 
 
 def policies(path, res: R.Results):
@@ -143,19 +147,18 @@ def policies(path, res: R.Results):
     labels = _centres(c)
     ax = axes[0][i]
     im = ax.imshow(alpha, vmin=0, vmax=1, cmap="viridis", origin="lower")
-    ax.set(title=f"{c.label}: alpha(a|s)", xlabel="action a (command, bin centre / v_max)",
-           ylabel="sensor state s (velocity, bin centre / v_max)")
+    ax.set(title=f"{c.label}: alpha(a|s)", xlabel="action a: commanded wheel velocity", ylabel="sensor state s: wheel velocity")
     axes[1][i].bar(range(S), ps, color="tab:blue")
-    axes[1][i].set(xlabel="sensor state s (bin centre / v_max)", ylabel="p(s)", xlim=(-0.5, S - 0.5))
+    axes[1][i].set(xlabel="sensor state s: wheel velocity", ylabel="p(s)", xlim=(-0.5, S - 0.5))
     if S <= 16:
-      fs = 6 if S <= 8 else 4
+      fs = 7 if S <= 8 else 5
       ax.set_xticks(range(S), labels, fontsize=fs, rotation=90)
       ax.set_yticks(range(S), labels, fontsize=fs)
       axes[1][i].set_xticks(range(S), labels, fontsize=fs, rotation=90)
   cb = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.6)
   cb.set_label("alpha(a|s): probability of action a in state s")
-  fig.suptitle(f"Final policy and sensor distribution, seed {res.cohorts[0].spec.runs[0].seed}, controller 0 "
-               "(combined: (left, right) pairs)", fontsize=8)
+  fig.suptitle(f"Final policy and sensor distribution of seed {res.cohorts[0].spec.runs[0].seed}, controller 0. "
+               "Bins labelled by their centre as a fraction of v_max; combined controllers: left|right", fontsize=8)
   _save(fig, path)
 
 

@@ -1,0 +1,167 @@
+"""Is a faster physics setting the same experiment? Fidelity of candidate physics against the
+default, judged physically and statistically (the chain is chaotic: any two integrators
+diverge, so trajectories are not compared).
+
+Not a test. For each candidate results directory against a baseline one (same experiment,
+other physics):
+
+  physics      MuJoCo C on the candidate's parameters: wheel lag (fraction of a -3/4 -> +3/4
+               command step covered in one control period) within 5 % (relative) of a
+               dt = 0.002 s reference, straight-line slip <= 5 % absolute, and 10^4 control
+               steps of random commands on chains of 1, 3, 5: hinges within their soft limit,
+               every robot inside the walls, upright, finite
+  statistics   per configuration, final intrinsic PI, recorded PI (Miller-Madow), coverage
+               entropy and windowed coverage over seeds: two one-sided Welch t tests (TOST) of
+               equivalence within a margin, at level 0.05; and the smallest margin the seeds
+               support (|difference| + t_0.95 * its standard error)
+
+  python benchmarks/fidelity.py --baseline results/fidelity/default --candidate results/fidelity/fast
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+import scipy.stats
+
+from pimax import results as R
+from pimax.chain import probe
+from pimax.chain.params import ChainParams
+from pimax.report import stats
+
+# The physics defaults of config.json schema 1 (pimax before the latency work): a schema-1
+# directory is read with these, explicitly, here only.
+SCHEMA_1_PHYSICS = dict(timestep=0.01, substeps=10, integrator="Euler", root="front")
+
+MARGINS = {"intrinsic_pi_final": 0.05, "recorded_pi_mm": 0.10, "coverage_entropy_final": 0.15,
+           "windowed_coverage_mean": 0.15}
+LEVEL = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class Runs:
+  """A results directory's summary rows by configuration, and its resolved physics."""
+
+  dir: pathlib.Path
+  physics: dict
+  by_config: dict  # label -> rows
+  steps: int
+  seeds: int
+  fuse: str
+
+
+def load(d: pathlib.Path) -> Runs:
+  import csv
+  meta = json.loads((d / "config.json").read_text())
+  exp = meta["experiment"]
+  if meta.get("schema_version", 1) >= 2:
+    physics = meta["physics"][0]
+  else:
+    physics = dataclasses.asdict(ChainParams(**dict(SCHEMA_1_PHYSICS, **exp["physics"])))
+  with open(d / "summary.csv") as f:
+    rows = [{k: R._typed(v) for k, v in r.items()} for r in csv.DictReader(f)]
+  by: dict = {}
+  for r in rows:
+    by.setdefault(r["label"], []).append(r)
+  seeds = exp["seeds"] if isinstance(exp["seeds"], int) else len(exp["seeds"])
+  return Runs(d, physics, by, exp["steps"], seeds, str(exp.get("fuse")))
+
+
+def physics_checks(p: ChainParams) -> dict:
+  ref = dataclasses.replace(p, timestep=0.002, substeps=int(round(p.control_dt / 0.002)))
+  lag, slip = probe.lag_and_slip(p)
+  lag_ref, slip_ref = probe.lag_and_slip(ref)
+  sane = {n: probe.sanity(p, n, seed=n) for n in (1, 3, 5)}
+  ok_sane = all(s["finite"] and s["max_hinge"] <= p.hinge_range + 0.05 and
+                s["max_xy"] <= p.arena_side / 2 - p.body_diameter / 2 + 0.01 and s["min_up"] > 0.999
+                for s in sane.values())
+  return dict(lag=lag, lag_reference=lag_ref, lag_rel_dev=abs(lag - lag_ref) / lag_ref, slip=slip,
+              slip_reference=slip_ref, sanity=sane,
+              passed=bool(abs(lag - lag_ref) / lag_ref <= 0.05 and abs(slip) <= 0.05 and ok_sane))
+
+
+def equivalence(base: Runs, cand: Runs) -> list[dict]:
+  rows = []
+  for label, brows in base.by_config.items():
+    crows = cand.by_config.get(label)
+    if crows is None:
+      continue
+    for key, margin in MARGINS.items():
+      x, y = R.finite(crows, key), R.finite(brows, key)
+      diff, p = stats.tost(x, y, margin)
+      se = float(np.sqrt(x.var(ddof=1) / len(x) + y.var(ddof=1) / len(y)))
+      dof = len(x) + len(y) - 2
+      t = float(scipy.stats.t.ppf(1 - LEVEL, dof))
+      rows.append(dict(config=label, metric=key, seeds=[len(y), len(x)], baseline_mean=float(y.mean()),
+                       candidate_mean=float(x.mean()), baseline_sd=stats.sd(y), candidate_sd=stats.sd(x),
+                       difference=diff, ci90=[diff - t * se, diff + t * se], margin=margin, p_tost=p,
+                       equivalent=bool(p < LEVEL), smallest_supported_margin=abs(diff) + t * se))
+  return rows
+
+
+def plot(path: pathlib.Path, base: Runs, cands: dict) -> None:
+  from pimax.report import figures
+  plt = figures.plt()
+  keys = list(MARGINS)
+  labels = list(base.by_config)
+  fig, axes = plt.subplots(len(keys), len(labels), figsize=(3.2 * len(labels), 2.4 * len(keys)), squeeze=False,
+                           layout="constrained")
+  for j, label in enumerate(labels):
+    for i, key in enumerate(keys):
+      ax = axes[i][j]
+      series = [("baseline", R.finite(base.by_config[label], key))]
+      for name, cand in cands.items():
+        series.append((name, R.finite(cand.by_config.get(label, []), key)))
+      for k, (name, v) in enumerate(series):
+        ax.scatter(np.full(len(v), k) + np.random.default_rng(k).uniform(-0.15, 0.15, len(v)), v, s=6, alpha=0.6)
+        ax.errorbar(k + 0.3, v.mean(), yerr=stats.sd(v), fmt="o", color="k", capsize=3)
+      ax.set_xticks(range(len(series)), [s[0] for s in series], fontsize=7)
+      ax.set(title=label, ylabel=f"{key} [bits]")
+  fig.suptitle("Final metrics over seeds (dots), mean ± sd (black), baseline vs candidate physics", fontsize=9)
+  fig.savefig(path, dpi=100)
+  plt.close(fig)
+
+
+def main():
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--baseline", type=pathlib.Path, required=True)
+  ap.add_argument("--candidate", type=pathlib.Path, action="append", required=True)
+  ap.add_argument("--name", action="append", default=None, help="a label per candidate")
+  ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/bench/fidelity.json"))
+  args = ap.parse_args()
+  base = load(args.baseline)
+  names = args.name or [c.name for c in args.candidate]
+  out = dict(baseline=dict(dir=str(args.baseline), physics=base.physics, steps=base.steps, seeds=base.seeds,
+                           fuse=base.fuse),
+             margins=MARGINS, level=LEVEL, candidates={})
+  cands = {}
+  for name, d in zip(names, args.candidate):
+    cand = load(d)
+    cands[name] = cand
+    p = ChainParams(**{k: v for k, v in cand.physics.items() if k in ChainParams.__dataclass_fields__})
+    eq = equivalence(base, cand)
+    phys = physics_checks(p)
+    out["candidates"][name] = dict(dir=str(d), physics=cand.physics, fuse=cand.fuse, steps=cand.steps, seeds=cand.seeds,
+                                   physics_checks=phys, equivalence=eq,
+                                   all_equivalent=all(r["equivalent"] for r in eq))
+    print(f"\n{name}: lag {phys['lag']:.3f} (reference {phys['lag_reference']:.3f}, {phys['lag_rel_dev']:.1%}), "
+          f"slip {phys['slip']:.1%}, sanity {'ok' if phys['passed'] else 'FAILED'}")
+    print(f"{'config':<8}{'metric':<26}{'baseline':>16}{'candidate':>16}{'diff':>8}{'90% CI':>18}{'margin':>8}"
+          f"{'p':>9}{'smallest':>9}")
+    for r in eq:
+      print(f"{r['config']:<8}{r['metric']:<26}{r['baseline_mean']:>9.3f}±{r['baseline_sd']:.3f}"
+            f"{r['candidate_mean']:>9.3f}±{r['candidate_sd']:.3f}{r['difference']:>+8.3f}"
+            f"{'[%+.3f, %+.3f]' % tuple(r['ci90']):>18}{r['margin']:>8.2f}{r['p_tost']:>9.2g}"
+            f"{r['smallest_supported_margin']:>9.3f}{'' if r['equivalent'] else '  not shown'}")
+  args.out.parent.mkdir(parents=True, exist_ok=True)
+  args.out.write_text(json.dumps(out, indent=2))
+  plot(args.out.with_suffix(".png"), base, cands)
+  print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+  main()

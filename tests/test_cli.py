@@ -1,0 +1,148 @@
+"""The command line as a newcomer meets it: help, version, one-line errors, Ctrl-C, resume."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+import pimax
+from tests.conftest import ROOT, TOY, assert_trees_equal, cli, cli_run, npz, toml
+
+DEFAULT = str(ROOT / "configs" / "default.toml")
+
+
+def _one_line_error(proc, text):
+  err = proc.stderr.strip()
+  assert proc.returncode == 2, proc.stdout + proc.stderr
+  assert err.count("\n") == 0 and err.startswith("pimax: error: "), err
+  assert text in err, err
+  assert "Traceback" not in proc.stdout + proc.stderr
+
+
+def test_version_and_help_with_defaults():
+  out = cli_run("--version")
+  assert out.returncode == 0 and out.stdout.strip() == f"pimax {pimax.__version__}"
+  from pimax import cli as cli_mod
+  parser = cli_mod._parser()
+  subs = next(a for a in parser._actions if a.dest == "cmd").choices
+  assert set(subs) == {"run", "resume", "analyze", "report", "animate", "tabular"}
+  for name, sub in subs.items():
+    fmt = sub._get_formatter()
+    for action in sub._actions:
+      if action.dest == "help":
+        continue
+      assert action.help, (name, action.dest)
+      if action.option_strings:
+        assert "(default:" in fmt._get_help_string(action), (name, action.dest)
+  h = cli_run("analyze", "--help")
+  assert h.returncode == 0 and "(default: 36000)" in h.stdout
+
+
+def test_a_bad_config_is_rejected_before_jax_is_imported(tmp_path):
+  code = ("import sys; from pimax import cli; "
+          f"rc = cli.main(['run', {DEFAULT!r}, '--out', {str(tmp_path / 'o')!r}, '--set', 'bins=[1]']); "
+          "print(rc, 'jax' in sys.modules, 'mujoco' in sys.modules)")
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+  assert out.stdout.strip() == "2 False False", out.stdout + out.stderr
+  assert out.stderr.strip() == "pimax: error: bins=1: must be an integer >= 2"
+  assert not (tmp_path / "o").exists()
+
+
+BAD_OUT = ["file", "under-file", "foreign-dir", "other-experiment"]
+
+
+@pytest.mark.parametrize("case", BAD_OUT)
+def test_a_bad_output_path_is_refused_in_one_line(case, tmp_path):
+  (tmp_path / "f").write_text("x")
+  (tmp_path / "foreign").mkdir()
+  (tmp_path / "foreign" / "notes.txt").write_text("mine")
+  (tmp_path / "other").mkdir()
+  (tmp_path / "other" / "config.json").write_text(json.dumps(dict(experiment=dict(name="other", seeds=99))))
+  out = {"file": tmp_path / "f", "under-file": tmp_path / "f" / "run", "foreign-dir": tmp_path / "foreign",
+         "other-experiment": tmp_path / "other"}[case]
+  want = {"file": "is a file, not a directory", "under-file": "is a file, not a directory",
+          "foreign-dir": "not empty and not a results directory", "other-experiment": "holds results of another experiment"}
+  _one_line_error(cli_run("run", DEFAULT, "--out", out), want[case])
+  assert (tmp_path / "f").read_text() == "x" and sorted(p.name for p in (tmp_path / "foreign").iterdir()) == ["notes.txt"]
+
+
+@pytest.mark.parametrize("args,text", [
+    (["report", "nowhere"], "nowhere: no such directory, not a results directory"),
+    (["resume", "nowhere"], "not a results directory"),
+    (["analyze", "nowhere"], "not a results directory"),
+    (["animate", "nowhere"], "not a results directory"),
+    (["run", DEFAULT, "--from", "nowhere"], "not a results directory"),
+    (["run", "configs/nope.toml"], "config file 'configs/nope.toml' does not exist"),
+    (["run", DEFAULT, "--set", "seeds"], "expected dotted.key=value"),
+])
+def test_missing_inputs_are_one_line_errors(args, text):
+  _one_line_error(cli_run(*args), text)
+
+
+def test_report_on_an_empty_directory(tmp_path):
+  _one_line_error(cli_run("report", tmp_path), "no config.json, not a results directory")
+
+
+def test_resume_says_when_there_is_nothing_to_resume(toy, tmp_path):
+  _, out = toy
+  _one_line_error(cli_run("resume", out), "already complete (400 steps); `pimax report")
+  fresh = tmp_path / "fresh"
+  fresh.mkdir()
+  shutil.copy(out / "config.json", fresh / "config.json")
+  _one_line_error(cli_run("resume", fresh), "no checkpoint yet, nothing to resume: rerunning the same `pimax run`")
+
+
+def test_an_old_results_directory_is_not_reinterpreted(toy, tmp_path):
+  _, out = toy
+  old = tmp_path / "old"
+  shutil.copytree(out, old)
+  meta = json.loads((old / "config.json").read_text())
+  del meta["schema_version"]
+  (old / "config.json").write_text(json.dumps(meta))
+  for cmd in ("resume", "report", "analyze"):
+    _one_line_error(cli_run(cmd, old), "schema version 1, this pimax reads 2")
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_cleanly_and_resume_is_bit_identical(tmp_path):
+  cfg = tmp_path / "sigint.toml"
+  cfg.write_text(toml(dict(TOY, name="sigint", steps=2000, checkpoint_every=400)))
+  ref, out = tmp_path / "ref", tmp_path / "stopped"
+  assert cli("run", cfg, "--out", ref, "--quiet").wait(timeout=600) == 0
+  proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(cfg), "--out", str(out), "--quiet"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+  deadline = time.time() + 300
+  while not (out / "checkpoints" / "400").is_dir():
+    assert proc.poll() is None, proc.communicate()
+    assert time.time() < deadline
+    time.sleep(0.05)
+  os.kill(proc.pid, signal.SIGINT)
+  stdout, stderr = proc.communicate(timeout=120)
+  assert proc.returncode == 130, stdout + stderr
+  line = stderr.strip()
+  assert "Traceback" not in stderr and line.count("\n") == 0, stderr
+  assert line.startswith("pimax: interrupted; step ") and f"is saved: `pimax resume {out}`" in line
+  assert not (out / "summary.csv").exists()
+  res = cli_run("resume", out, "--quiet")
+  assert res.returncode == 0, res.stdout + res.stderr
+  assert (out / "summary.csv").read_text() == (ref / "summary.csv").read_text()
+  assert_trees_equal(npz(out / "cohort_1.npz"), npz(ref / "cohort_1.npz"))
+
+
+@pytest.mark.slow
+def test_the_default_config_at_smoke_size_through_the_cli(tmp_path):
+  """The README's smoke line: the metrics windows follow steps and chunk."""
+  out = tmp_path / "smoke"
+  proc = cli_run("run", DEFAULT, "--out", out, "--set", "steps=200", "--set", "chunk=100", "--set", "seeds=1")
+  assert proc.returncode == 0, proc.stdout + proc.stderr
+  log = proc.stdout
+  assert "1-2" in log and "3-6" in log and "next: pimax report" in log and "standard deviation over seeds" in log
+  rows = (out / "summary.csv").read_text().splitlines()
+  assert len(rows) == 3 and rows[0].startswith("run,cohort,label,robots,control,bins,seed,status")
+  meta = json.loads((out / "config.json").read_text())
+  assert meta["experiment"]["metrics"]["log_every"] == 100 and meta["layout"]["device_count"] == 1
