@@ -50,9 +50,7 @@ LEVERS = {
     "root at the centre robot": dict(root="centre"),
     "substeps in one warp call": dict(warp_graph=True),
     "iterations 2, ls_iterations 3": dict(iterations=2, ls_iterations=3),
-    "iterations 1, ls_iterations 2": dict(iterations=1, ls_iterations=2),
     "tolerance 1e-4": dict(tolerance=1e-4),
-    "solver CG": dict(solver="CG"),
 }
 
 
