@@ -41,15 +41,21 @@ def steps(out: pathlib.Path) -> list[int]:
   return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
 
 
-def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) -> tuple[int, tuple]:
-  """(step, per cohort the saved arrays as global arrays). Default step: the latest."""
+def _step(out: pathlib.Path, step: int | None) -> int:
+  """The finished checkpoint to read: ``step``, or the latest."""
   have = steps(out)
   if not have:
     raise NoCheckpoint(f"{out}: no finished checkpoint yet")
   if step is None:
-    step = have[-1]
-  elif step not in have:
+    return have[-1]
+  if step not in have:
     raise NoCheckpoint(f"{out}: no checkpoint at step {step}; have {have}")
+  return step
+
+
+def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) -> tuple[int, tuple]:
+  """(step, per cohort the saved arrays as global arrays). Default step: the latest."""
+  step = _step(out, step)
   template = program.abstract_saveable(engine)
   with ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute()) as mngr:
     restored = mngr.restore(step, args=ocp.args.StandardRestore({f"cohort_{i}": t for i, t in enumerate(template)}))
@@ -58,13 +64,7 @@ def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) 
 
 def restore_host(out: pathlib.Path, step: int | None = None) -> tuple[int, list[dict]]:
   """(step, per cohort the saved arrays as NumPy), with no engine: for branching and tests."""
-  have = steps(out)
-  if not have:
-    raise NoCheckpoint(f"{out}: no finished checkpoint yet")
-  if step is None:
-    step = have[-1]
-  elif step not in have:
-    raise NoCheckpoint(f"{out}: no checkpoint at step {step}; have {have}")
+  step = _step(out, step)
   import jax
   import numpy as np
   one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
