@@ -289,7 +289,8 @@ def main():
     from pimax import config
     for v in variants:  # the paper grid's physics: three batches one after another, or one world
       p, graph = params_of(VARIANTS[v]), VARIANTS[v]["warp_graph"]
-      chains = [(1, 3, 5)] if (VARIANTS[v]["fuse"] or config.Experiment().fuse) == "world" else [1, 3, 5]
+      fuse = plan_mod.resolve_fuse(VARIANTS[v]["fuse"] or config.Experiment().fuse, jax.default_backend())
+      chains = [(1, 3, 5)] if fuse == "world" else [1, 3, 5]
       rows = [physics_bench.bench_mjx(c, 2 * args.grid_seeds, 2, p, impl, graph,
                                       trace_dir=args.trace_dir / f"{v}_{'_'.join(map(str, physics_bench._chains(c)))}")
               for c in chains]

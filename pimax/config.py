@@ -29,7 +29,7 @@ SCHEMA_VERSION = 2  # of config.json; 1 had no version (and other physics defaul
 SCHEDULES = ("harmonic", "floored", "warm", "warm_floored", "constant")
 CONTROL = ("split", "combined")
 IMPLS = ("auto", "jax", "warp")
-FUSE = ("none", "length", "world")
+FUSE = ("auto", "none", "length", "world")
 LEARNING_SWEEPABLE = ("schedule", "eta_min", "eta0", "k0", "floor")
 
 
@@ -89,8 +89,9 @@ class Experiment:
   keep_period: int = 0  # also keep every checkpoint at a multiple of this step (branch points); 0: none
   sensor_noise: Any = 0.0  # sd of Gaussian noise on each sensor value before binning; a list sweeps
   impl: str = "auto"  # MJX implementation: "jax", "warp", or "auto" (warp on a GPU, jax on a CPU)
-  fuse: str = "world"  # "none": a program per cohort; "length": one program, one MJX batch per
-  #                       chain length; "world": chains of every length in one MJX world
+  fuse: str = "auto"  # "none": a program per cohort; "length": one program, one MJX batch per chain
+  #                      length; "world": chains of every length in one MJX world; "auto": world on
+  #                      a GPU (latency-bound), length on a CPU (throughput-bound)
   warp_graph: bool = True  # impl warp: a control step's substeps in one FFI call and captured graph
   learning: Learning = dataclasses.field(default_factory=Learning)
   metrics: Metrics = dataclasses.field(default_factory=Metrics)

@@ -116,7 +116,7 @@ BAD = [
      "metrics.coverage_window=750: must be a multiple of metrics.log_every=100"),
     (['impl="cuda"'], "impl='cuda': allowed are 'auto', 'jax', 'warp'"),
     (["fuse=true"], "fuse=True: must be of type str"),
-    (['fuse="all"'], "fuse='all': allowed are 'none', 'length', 'world'"),
+    (['fuse="all"'], "fuse='all': allowed are 'auto', 'none', 'length', 'world'"),
     (["keep_period=15000"], "keep_period=15000: must be a multiple of checkpoint_every=10000"),
     (["steps=ten"], "is not a TOML value"),
 ]
@@ -153,3 +153,11 @@ def test_every_shipped_file_loads_expands_and_validates(path):
   # Every run of a cohort shares its static shape.
   for c in plan.cohorts:
     assert {r.cohort_key for r in c.runs} == {(c.robots, c.control, c.bins)}
+
+
+def test_fuse_auto_is_one_world_on_a_gpu_and_a_batch_per_length_on_a_cpu():
+  exp = config.from_dict(dict(robots=[1, 3], control=["split"]))
+  assert exp.fuse == "auto"
+  assert [g.chains for g in plan_mod.make_plan(exp, backend="gpu").groups] == [(1, 3)]
+  assert [g.chains for g in plan_mod.make_plan(exp, backend="cpu").groups] == [(1,), (3,)]
+  assert plan_mod.make_plan(exp, backend="gpu").layout()["fuse"] == "world"

@@ -36,6 +36,7 @@ def test_toy_run_writes_every_result(toy):
   assert set(meta["physics"][0]) >= {"timestep", "substeps", "integrator", "root", "wheel_lag", "slip"}
   assert set(meta["models"]) == {"1/0"} and len(meta["models"]["1/0"]["model"]) == 16
   assert meta["layout"]["worlds"] == [dict(chains=[1], cohorts=[["1-2/b3", "1-1/b3"]], batch=4)]
+  assert meta["layout"]["fuse"] == "length" and meta["layout"]["impl"] == "jax"  # auto, on a CPU
   assert (out / "intrinsic_pi.png").stat().st_size > 10_000
   assert res.control_dt == pytest.approx(0.1)
 

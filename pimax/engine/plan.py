@@ -121,6 +121,7 @@ class GroupSpec:
 class Plan:
   exp: cfg.Experiment
   impl: str  # "jax" or "warp" (auto resolved)
+  fuse: str  # "none", "length" or "world" (auto resolved)
   devices: int
   processes: int
   backend: str
@@ -131,7 +132,8 @@ class Plan:
 
   def layout(self) -> dict:
     """What bitwise reproducibility depends on (config.json's "layout"; a resume must match)."""
-    return dict(backend=self.backend, impl=self.impl, device_count=self.devices, process_count=self.processes,
+    return dict(backend=self.backend, impl=self.impl, fuse=self.fuse, device_count=self.devices,
+                process_count=self.processes,
                 cohorts=[dict(label=c.label, runs=c.size, padded=c.padded) for c in self.cohorts],
                 worlds=[dict(chains=list(g.chains), cohorts=[[self.cohorts[i].label for i in s] for s in g.slots],
                              batch=g.batch) for g in self.groups],
@@ -159,11 +161,24 @@ def _sizes(exp: cfg.Experiment) -> Sizes:
                record=min(m.record_window, exp.steps))
 
 
+def _gpu(backend: str) -> bool:
+  return backend in ("gpu", "cuda", "rocm")
+
+
 def resolve_impl(impl: str, backend: str) -> str:
   """"auto" is warp on a GPU and jax elsewhere."""
   if impl != "auto":
     return impl
-  return "warp" if backend in ("gpu", "cuda", "rocm") else "jax"
+  return "warp" if _gpu(backend) else "jax"
+
+
+def resolve_fuse(fuse: str, backend: str) -> str:
+  """"auto" is one world for every chain length on a GPU, where a physics step costs its
+  latency whatever the batch, and a batch per chain length on a CPU, where a merged world's
+  larger dense solve costs more arithmetic than the batches it replaces."""
+  if fuse != "auto":
+    return fuse
+  return "world" if _gpu(backend) else "length"
 
 
 def make_plan(exp: cfg.Experiment, devices: int = 1, backend: str = "cpu", processes: int = 1) -> Plan:
@@ -184,9 +199,10 @@ def make_plan(exp: cfg.Experiment, devices: int = 1, backend: str = "cpu", proce
         index=i, robots=members[0].robots, control=members[0].control, bins=members[0].bins, runs=members,
         padded=padded, points=tuple(points), point_of=tuple(points[cfg.resolved_params(r.physics)] for r in all_runs),
         sizes=sizes))
-  groups = _groups(exp.fuse, cohorts)
-  programs = tuple((g.index,) for g in groups) if exp.fuse == "none" else (tuple(g.index for g in groups),)
-  return Plan(exp=exp, impl=resolve_impl(exp.impl, backend), devices=devices, processes=processes,
+  fuse = resolve_fuse(exp.fuse, backend)
+  groups = _groups(fuse, cohorts)
+  programs = tuple((g.index,) for g in groups) if fuse == "none" else (tuple(g.index for g in groups),)
+  return Plan(exp=exp, impl=resolve_impl(exp.impl, backend), fuse=fuse, devices=devices, processes=processes,
               backend=backend, runs=tuple(runs), cohorts=tuple(cohorts), groups=tuple(groups), programs=programs)
 
 
