@@ -1,4 +1,4 @@
-"""Index maps and controller surgery of SPEC.md §2 (pure functions).
+"""Index maps and controller surgery of docs/method.md §2 (pure functions).
 
 Joint index of a combined controller over two wheels: ``s = s_l + b * s_r``
 (so ``s_l = s mod b``, ``s_r = s div b``), likewise for actions. In an array
