@@ -17,13 +17,14 @@ SMALL = [p for p in sorted((ROOT / "configs").glob("*.toml")) + sorted((ROOT / "
 
 def test_the_small_files_are_the_ones_expected():
   assert sorted(f"{p.parent.name}/{p.name}" for p in SMALL) == [
-      "configs/default.toml", "configs/incremental.toml", "configs/schedules.toml", "sweeps/embodiment.toml",
-      "sweeps/seeds.toml"]
+      "configs/default.toml", "configs/incremental.toml", "configs/schedules.toml", "configs/upscaling.toml",
+      "sweeps/embodiment.toml", "sweeps/seeds.toml"]
 
 
 @pytest.fixture(scope="module")
 def parent(tmp_path_factory):
-  """Learned 1-2 runs (4 bins) for the files that branch from a parent (incremental)."""
+  """Learned 1-2 runs (4 bins) for the files that branch from a parent (incremental: combined
+  from split; upscaling: 8 bins from 4)."""
   out = tmp_path_factory.mktemp("parent") / "paper"
   exp = config.load(ROOT / "configs" / "paper.toml", TOY_SIZE + ["robots=[1]", 'control=["split"]'])
   api.run(exp, out, quiet=True)
