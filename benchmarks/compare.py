@@ -123,48 +123,6 @@ def c_wall_for(runs_by_robots: dict, c_rows: list, steps: int, substeps: int) ->
   return sum(n * steps * substeps / rate[r] for r, n in runs_by_robots.items())
 
 
-def trace_stats(trace_dir: pathlib.Path) -> dict:
-  """GPU kernels, copies, busy time and span from a jax.profiler perfetto trace: the events on
-  the GPU device's stream threads (its "XLA Ops" / "XLA Modules" lines repeat them)."""
-  import gzip
-  files = sorted(trace_dir.rglob("perfetto_trace.json.gz")) or sorted(trace_dir.rglob("*.trace.json.gz"))
-  if not files:
-    return dict(error=f"no trace file under {trace_dir}")
-  data = json.loads(gzip.open(files[-1]).read())
-  events = data["traceEvents"] if isinstance(data, dict) else data
-  pname = {e["pid"]: str(e.get("args", {}).get("name", "")) for e in events
-           if e.get("ph") == "M" and e.get("name") == "process_name"}
-  tname = {(e["pid"], e.get("tid")): str(e.get("args", {}).get("name", "")) for e in events
-           if e.get("ph") == "M" and e.get("name") == "thread_name"}
-  gpu = {pid for pid, n in pname.items() if "GPU" in n.upper() and "CPU" not in n.upper() and "HOST" not in n.upper()}
-  streams = {k for k, n in tname.items() if k[0] in gpu and n.lower().startswith("stream")}
-  spans = [e for e in events if e.get("ph") == "X" and "dur" in e and (e.get("pid"), e.get("tid")) in streams]
-  threads: dict = {}
-  for e in events:
-    if e.get("ph") == "X" and e.get("pid") in gpu:
-      key = tname.get((e["pid"], e.get("tid")), str(e.get("tid")))
-      threads[key] = threads.get(key, 0) + 1
-  info = dict(file=str(files[-1]), gpu_processes=[pname[p] for p in gpu], events_per_gpu_thread=threads)
-  if not spans:
-    return dict(info, error="no GPU stream events in the trace")
-  kernels = [e for e in spans if not str(e.get("name", "")).lower().startswith(("memcpy", "memset"))]
-  ivals = sorted((float(e["ts"]), float(e["ts"]) + float(e["dur"])) for e in spans)
-  busy, (cur_s, cur_e) = 0.0, ivals[0]
-  for s, e in ivals[1:]:
-    if s > cur_e:
-      busy += cur_e - cur_s
-      cur_s, cur_e = s, e
-    else:
-      cur_e = max(cur_e, e)
-  busy += cur_e - cur_s
-  names: dict = {}
-  for e in kernels:
-    names[e["name"]] = names.get(e["name"], 0.0) + float(e["dur"])
-  top = sorted(names.items(), key=lambda kv: -kv[1])[:15]
-  return dict(info, gpu_events=len(spans), kernels=len(kernels), copies=len(spans) - len(kernels), busy_us=busy,
-              span_us=ivals[-1][1] - ivals[0][0], top_kernels_us=top)
-
-
 def main():
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--impl", default="auto", choices=["auto", "jax", "warp"])
@@ -192,6 +150,7 @@ def main():
   import jax
   import mujoco
   import physics as physics_bench
+  import gputrace
   from pimax.engine import plan as plan_mod
 
   t_start = time.perf_counter()
@@ -294,7 +253,7 @@ def main():
       rows = [physics_bench.bench_mjx(c, 2 * args.grid_seeds, 2, p, impl, graph,
                                       trace_dir=args.trace_dir / f"{v}_{'_'.join(map(str, physics_bench._chains(c)))}")
               for c in chains]
-      traces = [trace_stats(pathlib.Path(r["trace_dir"])) for r in rows]
+      traces = [gputrace.stats(pathlib.Path(r["trace_dir"])) for r in rows]
       phys = 2 * p.substeps
       res["levers"].append(dict(
           lever=f"grid physics, {v}", chains=[r["chains"] for r in rows], batch=2 * args.grid_seeds,
@@ -356,16 +315,17 @@ def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
       ax[1].semilogy([r["robots"] for r in rows], [r["latency_us_per_control_step"] for r in rows],
                      label=f"MJX {d['impl']}, {v}, batch {rows[0]['batch']}", **styles.get(v, {}))
     for v, rows in d.get("mujoco_c", {}).items():
+      # C's time for a batch: its per-core time per world, over ceil(batch / threads) rounds.
+      c_us = lambda r, b: np.ceil(b / d["threads"]) * r["substeps"] * r["us_per_physics_step_per_core"]
+      ls = {k: s for k, s in styles.get(v, {}).items() if k == "ls"}
       five = next((r for r in rows if r["robots"] == 5), None)
       if five and d.get("batch", {}).get(v):
         xs = np.array([r["batch"] for r in d["batch"][v]], float)
-        ax[0].loglog(xs, xs * five["substeps"] / five["physics_steps_per_s"] * 1e6, color="k", lw=0.8,
-                     label=f"MuJoCo C, {d['threads']} threads, {v}", **{k: s for k, s in styles.get(v, {}).items() if k == "ls"})
+        ax[0].loglog(xs, c_us(five, xs), color="k", lw=0.8, label=f"MuJoCo C, {d['threads']} threads, {v}", **ls)
       if d.get("chain", {}).get(v):
         b = d["chain"][v][0]["batch"]
-        ax[1].semilogy([r["robots"] for r in rows], [b * r["substeps"] / r["physics_steps_per_s"] * 1e6 for r in rows],
-                       color="k", lw=0.8, label=f"MuJoCo C, {d['threads']} threads, {v}, batch {b}",
-                       **{k: s for k, s in styles.get(v, {}).items() if k == "ls"})
+        ax[1].semilogy([r["robots"] for r in rows], [c_us(r, b) for r in rows], color="k", lw=0.8,
+                       label=f"MuJoCo C, {d['threads']} threads, {v}, batch {b}", **ls)
   ax[0].set(xlabel="worlds in the batch (5-robot chains)", ylabel="µs per control step (0.1 s simulated)",
             title="latency vs batch")
   ax[1].set(xlabel="robots in the chain", ylabel="µs per control step (0.1 s simulated)", title="latency vs chain length")

@@ -179,8 +179,8 @@ def _engine(call, out: pathlib.Path) -> int:
     plan, rows, timing = call(api)
   except loop.Interrupted as e:
     if e.step is None:
-      print(f"pimax: interrupted before the first checkpoint; rerun the same `pimax run` command to start "
-            f"again", file=sys.stderr)
+      print("pimax: interrupted before the first checkpoint; rerun the same `pimax run` command to start "
+            "again", file=sys.stderr)
     else:
       print(f"pimax: interrupted; step {e.step:,} is saved: `pimax resume {e.out}` continues from it",
             file=sys.stderr)

@@ -22,7 +22,6 @@ import json
 import math
 import pathlib
 import platform
-from typing import Any
 
 import numpy as np
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from pimax import config, results
-from pimax.engine import api, checkpoint, plan as plan_mod, program
+from pimax.engine import api, checkpoint, program
 from tests.conftest import TOY, assert_trees_equal, cli, npz, toml
 
 

@@ -7,7 +7,6 @@ since the device count is fixed when JAX starts.
 import csv
 import json
 import os
-import pathlib
 import shutil
 import subprocess
 import sys

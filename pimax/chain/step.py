@@ -27,12 +27,27 @@ from pimax.chain.params import ChainParams
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
-def put_model(model: mujoco.MjModel, impl: str = "jax"):
+def warp_deterministic(on: bool = True) -> None:
+  """Warp's run-to-run deterministic atomics for every MuJoCo Warp kernel module (this
+  process): its float sums and contact-slot counters otherwise depend on thread timing on a
+  GPU, and runs of one config differ bit for bit. Warp sorts the atomic records instead."""
+  import warp
+  mode = warp.DeterministicMode.RUN_TO_RUN if on else warp.DeterministicMode.NOT_GUARANTEED
+  warp.config.deterministic = mode  # modules created from now on
+  from warp._src import context
+  for name, module in list(context.user_modules.items()):  # and those created already
+    if "mujoco_warp" in name and module.options.get("deterministic") != mode:
+      module.options["deterministic"] = mode
+      module.mark_modified()
+
+
+def put_model(model: mujoco.MjModel, impl: str = "jax", deterministic: bool = True):
   """The MJX model of a compiled world, on this process's first device (multi-host safe).
 
   For warp, the solver's "iteration limit reached" print is switched off (a fixed, small
   iteration count is a choice here, as in the jax implementation, which never prints);
-  overflows of contact and constraint slots still print, and `overflowed` flags them.
+  overflows of contact and constraint slots still print, and `overflowed` flags them. With
+  ``deterministic`` (the default), Warp's atomics are run-to-run deterministic.
   """
   if impl == "warp":
     import warp
@@ -41,6 +56,7 @@ def put_model(model: mujoco.MjModel, impl: str = "jax"):
       warp.config.log_level = warp.LOG_WARNING
   mx = mjx.put_model(model, device=jax.local_devices()[0], impl=impl)
   if impl == "warp":
+    warp_deterministic(deterministic)
     ot = _overflow_type()
     quiet = int(ot.ALL) & ~int(ot.ITERATIONS | ot.LS_ITERATIONS)
     mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))

@@ -57,7 +57,7 @@ def build(plan: Plan, group: GroupSpec, mesh) -> World:
   mj_models = [chain_model.build(chains, p) for p in points]
   # One MJX model per distinct physics point; leaves that differ between points are
   # stacked per world (gathered by point), the others shared.
-  mx = [chain_step.put_model(m, impl=impl) for m in mj_models]
+  mx = [chain_step.put_model(m, impl=impl, deterministic=plan.exp.warp_deterministic) for m in mj_models]
   flat = [jax.tree.flatten(x) for x in mx]
   treedef = flat[0][1]
   leaves, axes = [], []
