@@ -76,6 +76,19 @@ def toml(d: dict) -> str:
 
 
 @pytest.fixture(scope="session")
+def long_toy(tmp_path_factory):
+  """The toy for 2000 steps (checkpoints every 400), run once through the CLI: the reference
+  that killed, interrupted and resumed runs are compared with. (its file, its results)"""
+  base = tmp_path_factory.mktemp("long")
+  path = base / "long.toml"
+  path.write_text(toml(dict(TOY, name="long", steps=2000, checkpoint_every=400)))
+  out = base / "ref"
+  proc = cli_run("run", path, "--out", out, "--quiet")
+  assert proc.returncode == 0, proc.stdout + proc.stderr
+  return path, out
+
+
+@pytest.fixture(scope="session")
 def toy(tmp_path_factory):
   """The toy experiment run once in this process: (its file, its results directory)."""
   from pimax import config

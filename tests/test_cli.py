@@ -11,7 +11,7 @@ import time
 import pytest
 
 import pimax
-from tests.conftest import ROOT, TOY, assert_trees_equal, cli, cli_run, npz, toml
+from tests.conftest import ROOT, assert_trees_equal, cli_run, npz
 
 DEFAULT = str(ROOT / "configs" / "default.toml")
 
@@ -109,11 +109,9 @@ def test_an_old_results_directory_is_not_reinterpreted(toy, tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_cleanly_and_resume_is_bit_identical(tmp_path):
-  cfg = tmp_path / "sigint.toml"
-  cfg.write_text(toml(dict(TOY, name="sigint", steps=2000, checkpoint_every=400)))
-  ref, out = tmp_path / "ref", tmp_path / "stopped"
-  assert cli("run", cfg, "--out", ref, "--quiet").wait(timeout=600) == 0
+def test_ctrl_c_stops_cleanly_and_resume_is_bit_identical(long_toy, tmp_path):
+  cfg, ref = long_toy
+  out = tmp_path / "stopped"
   proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(cfg), "--out", str(out), "--quiet"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
   deadline = time.time() + 300

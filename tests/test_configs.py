@@ -1,5 +1,7 @@
 """Every shipped experiment file of at most 4 cohorts runs at toy size (the others only load,
-expand and validate: tests/test_config.py)."""
+expand and validate: tests/test_config.py). Toy size: 200 steps, 2 seeds, and the files'
+single-robot cohorts only (their sweep axes, learning values and parents are what is tested
+here; longer chains compile the same program with larger arrays)."""
 
 import pytest
 
@@ -10,7 +12,7 @@ from tests.conftest import ROOT
 pytestmark = pytest.mark.slow
 
 TOY_SIZE = ["steps=200", "chunk=100", "checkpoint_every=200", "seeds=2", "metrics.traj_every=1",
-            "metrics.null_shifts=2"]
+            "metrics.null_shifts=2", "robots=[1]"]
 SMALL = [p for p in sorted((ROOT / "configs").glob("*.toml")) + sorted((ROOT / "sweeps").glob("*.toml"))
          if len(plan_mod.make_plan(config.load(p)).cohorts) <= 4]
 

@@ -13,7 +13,7 @@ import pytest
 
 from pimax import config, results
 from pimax.engine import api, checkpoint, program
-from tests.conftest import TOY, assert_trees_equal, cli, npz, toml
+from tests.conftest import TOY, assert_trees_equal, cli, npz
 
 
 def _ckpt(out, step):
@@ -97,11 +97,9 @@ def test_chunks_compile_once(toy):
 
 
 @pytest.mark.slow
-def test_resume_after_sigkill_is_bit_identical(tmp_path):
-  cfg = tmp_path / "kill.toml"
-  cfg.write_text(toml(dict(TOY, name="kill", steps=2000, checkpoint_every=400)))
-  ref, out = tmp_path / "ref", tmp_path / "killed"
-  assert cli("run", cfg, "--out", ref, "--quiet").wait(timeout=600) == 0
+def test_resume_after_sigkill_is_bit_identical(long_toy, tmp_path):
+  cfg, ref = long_toy
+  out = tmp_path / "killed"
   proc = cli("run", cfg, "--out", out, "--quiet")
   deadline = time.time() + 300
   while not (out / "checkpoints" / "400").is_dir():  # orbax renames a checkpoint when it is complete

@@ -1,5 +1,6 @@
-"""The three program layouts compute the same runs: a program per cohort ("none"), one program
-with a batch per chain length ("length"), and every chain length in one MJX world ("world")."""
+"""The program layouts compute the same runs: a program per cohort ("none") and every chain
+length in one MJX world ("world"); the layout between them, a batch per chain length
+("length"), is what every other engine test on a CPU runs."""
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ EXP = dict(TOY, robots=[1, 2], control=["split"], steps=200, checkpoint_every=20
 @pytest.fixture(scope="module")
 def by_fuse():
   out = {}
-  for fuse in ("none", "length", "world"):
+  for fuse in ("none", "world"):
     engine = program.build(api.make_plan(config.from_dict(dict(EXP, fuse=fuse))))
     state, streams = engine.advance(engine.init())
     out[fuse] = engine, program.host_saveable(engine, state), streams
@@ -27,9 +28,8 @@ def by_fuse():
 def test_layouts_record_which_program_ran(by_fuse):
   worlds = {f: e.plan.layout()["worlds"] for f, (e, _, _) in by_fuse.items()}
   assert [w["chains"] for w in worlds["none"]] == [[1], [2]]
-  assert [w["cohorts"] for w in worlds["length"]] == [[["1-2/b3"]], [["2-4/b3"]]]
   assert worlds["world"] == [dict(chains=[1, 2], cohorts=[["1-2/b3"], ["2-4/b3"]], batch=2)]
-  assert [len(e.plan.programs) for e, _, _ in by_fuse.values()] == [2, 1, 1]
+  assert [len(e.plan.programs) for e, _, _ in by_fuse.values()] == [2, 1]
 
 
 def test_every_layout_computes_the_same_runs(by_fuse):
@@ -38,7 +38,7 @@ def test_every_layout_computes_the_same_runs(by_fuse):
   1e-3 and the discrete path (states, actions, counts) is the same; a 30-bin record sample on
   a bin edge may fall in the neighbouring bin."""
   _, ref, ref_streams = by_fuse["none"]
-  for fuse in ("length", "world"):
+  for fuse in ("world",):
     _, got, streams = by_fuse[fuse]
     for c, (a, b) in enumerate(zip(ref, got)):
       np.testing.assert_allclose(a["physics"], b["physics"], rtol=1e-3, atol=1e-3, err_msg=f"{fuse} {c}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import pathlib
 import shutil
+import sys
 
 import jax
 
@@ -69,11 +70,22 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False):
                       f"starts it again")
   if have[-1] >= exp.steps and (out / "summary.csv").is_file():
     raise ResumeError(f"{out}: already complete ({exp.steps:,} steps); `pimax report {out}` reports it")
+  if plan.impl == "warp" and plan.backend != "cpu" and sharding.is_writer():
+    print(resume_note(exp), file=sys.stderr)
   engine = program.build(plan)
   step, saved = checkpoint.restore(out, engine)
   state = engine.from_saveable(saved)
   state, streams, timing = loop.run(engine, state, out, step, quiet)
   return plan, _finish(engine, state, streams, out), timing
+
+
+def resume_note(exp: cfg.Experiment) -> str:
+  """What a resume of an MJX-Warp run on a GPU promises."""
+  if exp.warp_deterministic:
+    return ("pimax: note: MJX-Warp on a GPU resumes bit-exactly only through Warp's run-to-run deterministic "
+            "atomics (warp_deterministic = true), which pimax has not yet verified on a GPU")
+  return ("pimax: note: warp_deterministic = false: on a GPU MJX-Warp's atomics are not reproducible, so this "
+          "run continues the same experiment but not bit for bit as an uninterrupted run would")
 
 
 def analysis_experiment(d: pathlib.Path, steps: int) -> cfg.Experiment:
