@@ -75,6 +75,12 @@ def _parser() -> argparse.ArgumentParser:
   ani.add_argument("--seconds", type=float, default=60.0, help="simulated seconds shown")
   ani.add_argument("--fps", type=int, default=10, help="frames per second of the GIF")
 
+  slim = sub.add_parser("slim", help="keep only what DIR's figures and animation are drawn from (to commit or share)",
+                        formatter_class=fmt)
+  slim.add_argument("dir", type=pathlib.Path, help="a finished results directory (it can no longer be resumed)")
+  slim.add_argument("--keep-runs", type=int, default=2, help="analysis runs kept per cohort")
+  slim.add_argument("--keep-steps", type=int, default=6000, help="analysis steps kept per run")
+
   tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)
   tab.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/tabular"), help="results directory")
   tab.add_argument("--world", default="noisy_identity", help="identity, noisy_identity or lag")
@@ -137,6 +143,12 @@ def _dispatch(args) -> int:
     from pimax.report import animate
     path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps)
     print(f"wrote {path}")
+    return 0
+  if args.cmd == "slim":
+    from pimax import results
+    info = results.slim(args.dir, args.keep_runs, args.keep_steps)
+    print(f"{args.dir}: removed {', '.join(info['removed']) or 'no checkpoints'}; trimmed {len(info['trimmed'])} "
+          f"analysis file(s) to {args.keep_runs} runs x {args.keep_steps} steps (slim.json)")
     return 0
   if args.cmd == "tabular":
     from pimax.tabular import job

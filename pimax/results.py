@@ -285,3 +285,32 @@ def load(d: pathlib.Path, arrays: bool = True) -> Results:
 def finite(rows, key) -> np.ndarray:
   """The values of one summary column as floats (NaN where empty or failed)."""
   return np.array([float(r[key]) if isinstance(r.get(key), (int, float)) else math.nan for r in rows])
+
+
+def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000) -> dict:
+  """Keeps what a results directory's figures, report and animation are drawn from, for
+  committing or sharing: drops the checkpoints (here and in analysis/) and trims the analysis
+  run's per-step streams to its first ``keep_runs`` runs and ``keep_steps`` steps per cohort.
+  Writes slim.json saying so. The directory can no longer be resumed or branched from."""
+  import shutil
+  d = pathlib.Path(d)
+  read_config(d)
+  removed = []
+  for ck in (d / "checkpoints", d / "analysis" / "checkpoints"):
+    if ck.is_dir():
+      shutil.rmtree(ck)
+      removed.append(str(ck.relative_to(d)))
+  trimmed = []
+  for f in sorted((d / "analysis").glob("cohort_*.npz")):
+    with np.load(f) as z:
+      arrays = {k: z[k] for k in z.files}
+    for k in ("sensors", "actions", "positions"):
+      if k in arrays:
+        arrays[k] = arrays[k][:keep_runs, :keep_steps]
+    np.savez_compressed(f, **arrays)
+    trimmed.append(str(f.relative_to(d)))
+  info = dict(removed=removed, trimmed=trimmed, keep_runs=keep_runs, keep_steps=keep_steps,
+              note="checkpoints removed; analysis streams (sensors, actions, positions) cut to the first runs and "
+                   "steps; everything else as the run wrote it")
+  (d / "slim.json").write_text(json.dumps(info, indent=2))
+  return info

@@ -76,6 +76,20 @@ def test_animation_of_the_learned_chains(studied, tmp_path):
   assert data[:6] in (b"GIF89a", b"GIF87a") and len(data) > 10_000
 
 
+def test_slim_keeps_what_the_figures_and_the_animation_need(studied, tmp_path):
+  out, _ = studied
+  copy = tmp_path / "slim"
+  import shutil
+  shutil.copytree(out, copy)
+  info = results.slim(copy, keep_runs=1, keep_steps=50)
+  assert not (copy / "checkpoints").exists() and not (copy / "analysis" / "checkpoints").exists()
+  assert npz(copy / "analysis" / "cohort_0.npz")["positions"].shape == (1, 50, 1, 2)
+  np.testing.assert_array_equal(npz(copy / "cohort_0.npz")["alpha"], npz(out / "cohort_0.npz")["alpha"])
+  assert info["removed"] == ["checkpoints", "analysis/checkpoints"]
+  assert "transients.png" in report.report(copy)["figures"]
+  assert animate.animate(copy, tmp_path / "a.gif", seconds=4.0, frames=5).stat().st_size > 1000
+
+
 def test_sweep_report_plots_against_the_swept_values_and_the_wheel_lag(tmp_path):
   exp = dict(TOY, name="sweep", control=["split"], physics={"torque_limit": [0.0015, 0.004]})
   api.run(config.from_dict(exp), tmp_path / "sweep", quiet=True)
