@@ -161,3 +161,15 @@ def test_fuse_auto_is_one_world_on_a_gpu_and_a_batch_per_length_on_a_cpu():
   assert [g.chains for g in plan_mod.make_plan(exp, backend="gpu").groups] == [(1, 3)]
   assert [g.chains for g in plan_mod.make_plan(exp, backend="cpu").groups] == [(1,), (3,)]
   assert plan_mod.make_plan(exp, backend="gpu").layout()["fuse"] == "world"
+
+
+def test_resume_of_a_warp_gpu_run_says_what_holds():
+  """Warp's default atomics are not reproducible on a GPU (measured): resume says so, and says
+  how to get bitwise resumes; with deterministic atomics it promises bit-for-bit."""
+  from pimax.engine import api
+  exp = config.from_dict(dict(robots=[1], control=["split"], impl="warp"))
+  assert not exp.warp_deterministic
+  note = api.resume_note(exp)
+  assert "not bit for bit" in note and "warp_deterministic = true" in note
+  note = api.resume_note(config.with_sets(exp, ["warp_deterministic=true"]))
+  assert "not bit for bit" not in note and "bit for bit" in note

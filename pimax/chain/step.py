@@ -41,13 +41,14 @@ def warp_deterministic(on: bool = True) -> None:
       module.mark_modified()
 
 
-def put_model(model: mujoco.MjModel, impl: str = "jax", deterministic: bool = True):
+def put_model(model: mujoco.MjModel, impl: str = "jax", deterministic: bool = False):
   """The MJX model of a compiled world, on this process's first device (multi-host safe).
 
   For warp, the solver's "iteration limit reached" print is switched off (a fixed, small
   iteration count is a choice here, as in the jax implementation, which never prints);
   overflows of contact and constraint slots still print, and `overflowed` flags them. With
-  ``deterministic`` (the default), Warp's atomics are run-to-run deterministic.
+  ``deterministic``, Warp's atomics are run-to-run deterministic (bitwise on a GPU, measured
+  about 9x slower per control step on an H100: benchmarks/NOTES.md).
   """
   if impl == "warp":
     import warp

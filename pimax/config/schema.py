@@ -79,7 +79,7 @@ class Experiment:
   #                      length; "world": chains of every length in one MJX world; "auto": world on
   #                      a GPU (latency-bound), length on a CPU (throughput-bound)
   warp_graph: bool = True  # impl warp: a control step's substeps in one FFI call and captured graph
-  warp_deterministic: bool = True  # impl warp: run-to-run deterministic atomics (bitwise reruns on a GPU)
+  warp_deterministic: bool = False  # impl warp: run-to-run deterministic atomics (bitwise on a GPU, ~9x slower)
   learning: Learning = dataclasses.field(default_factory=Learning)
   metrics: Metrics = dataclasses.field(default_factory=Metrics)
   init: Init = dataclasses.field(default_factory=Init)

@@ -80,12 +80,14 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False):
 
 
 def resume_note(exp: cfg.Experiment) -> str:
-  """What a resume of an MJX-Warp run on a GPU promises."""
+  """What a resume of an MJX-Warp run on a GPU promises (measured: benchmarks/NOTES.md)."""
   if exp.warp_deterministic:
-    return ("pimax: note: MJX-Warp on a GPU resumes bit-exactly only through Warp's run-to-run deterministic "
-            "atomics (warp_deterministic = true), which pimax has not yet verified on a GPU")
-  return ("pimax: note: warp_deterministic = false: on a GPU MJX-Warp's atomics are not reproducible, so this "
-          "run continues the same experiment but not bit for bit as an uninterrupted run would")
+    return ("pimax: note: warp_deterministic = true: this resume continues bit for bit as an uninterrupted "
+            "run would (Warp's run-to-run deterministic atomics, on the same GPU model)")
+  return ("pimax: note: warp_deterministic = false (the default): on a GPU MJX-Warp's atomics make runs of "
+          "several robots differ bit for bit from the first steps, so this resume continues the same experiment "
+          "(same config, seeds, state) but not bit for bit as an uninterrupted run would; set "
+          "warp_deterministic = true for bitwise reruns and resumes (about 9x slower per step)")
 
 
 def analysis_experiment(d: pathlib.Path, steps: int) -> cfg.Experiment:
