@@ -173,3 +173,15 @@ def test_resume_of_a_warp_gpu_run_says_what_holds():
   assert "not bit for bit" in note and "warp_deterministic = true" in note
   note = api.resume_note(config.with_sets(exp, ["warp_deterministic=true"]))
   assert "not bit for bit" not in note and "bit for bit" in note
+
+
+def test_analysis_of_the_paper_config_validates(monkeypatch):
+  """`pimax analyze` of a run that keeps branch points (keep_period) is one checkpoint at its
+  end, with learning frozen and every stream recorded: it must validate."""
+  from pimax import results
+  from pimax.engine import api
+  exp = config.load(ROOT / "configs" / "paper.toml")
+  monkeypatch.setattr(results, "read_config", lambda d: (exp, {}))
+  a = api.analysis_experiment(ROOT / "nowhere", 36_000)
+  assert (a.steps, a.checkpoint_every, a.keep_period) == (36_000, 36_000, 0)
+  assert a.learning.frozen and a.metrics.streams and a.metrics.record_window == 36_000

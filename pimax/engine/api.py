@@ -98,7 +98,7 @@ def analysis_experiment(d: pathlib.Path, steps: int) -> cfg.Experiment:
   chunk = math.gcd(steps, data["chunk"])
   m = data["metrics"]
   log_every = math.gcd(chunk, m["log_every"])
-  data.update(name=data["name"] + "-analysis", steps=steps, chunk=chunk, checkpoint_every=steps)
+  data.update(name=data["name"] + "-analysis", steps=steps, chunk=chunk, checkpoint_every=steps, keep_period=0)
   data["learning"]["frozen"] = True
   m.update(streams=True, record_window=steps, log_every=log_every,
            coverage_window=math.gcd(steps, max(log_every, m["coverage_window"] // log_every * log_every)),
