@@ -57,7 +57,7 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 6
     link, = ax.plot([], [], color="k", lw=1)
     trail, = ax.plot([], [], color="tab:orange", lw=0.8, alpha=0.6)
     artists.append((ax, p, discs, link, trail, centre))
-  stamp = fig.suptitle("")
+  stamp = fig.suptitle("", fontsize=9)
 
   def draw(k):
     t = idx[k]
@@ -68,8 +68,8 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 6
       trail.set_data(p[max(0, t - 300):t + 1, centre, 0], p[max(0, t - 300):t + 1, centre, 1])
       cx, cy = p[t].mean(0)
       ax.set(xlim=(cx - view / 2, cx + view / 2), ylim=(cy - view / 2, cy + view / 2))
-    stamp.set_text(f"learned chains (learning frozen), t = {t * dt:5.1f} s of simulated time; orange: "
-                   f"centre robot and its last {300 * dt:.0f} s")
+    stamp.set_text(f"learned chains, learning frozen: t = {t * dt:5.1f} s simulated\n"
+                   f"orange: the centre robot and its path over the last {300 * dt:.0f} s")
     return []
 
   out = pathlib.Path(out) if out else res.dir / "figures" / "chains.gif"
