@@ -157,7 +157,7 @@ def policies(path, res: R.Results):
       axes[1][i].set_xticks(range(S), labels, fontsize=fs, rotation=90)
   cb = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.6)
   cb.set_label("alpha(a|s): probability of action a in state s")
-  fig.suptitle(f"Final policy and sensor distribution of seed {res.cohorts[0].spec.runs[0].seed}, controller 0. "
+  fig.suptitle(f"Final policy and sensor distribution of seed {res.cohorts[0].spec.runs[0].seed}, controller 0.\n"
                "Bins labelled by their centre as a fraction of v_max; combined controllers: left|right", fontsize=8)
   _save(fig, path)
 
@@ -214,7 +214,7 @@ def sweep(path, rows, key: str, xlabel: str, log: bool = False):
 def recorded_pi(path, res: R.Results):
   """Recorded-data PI per configuration beside its null (the same estimator, pairing broken)."""
   p = plt()
-  fig, ax = p.subplots(figsize=(1.2 * len(res.cohorts) + 3, 3.6), layout="constrained")
+  fig, ax = p.subplots(figsize=(1.2 * len(res.cohorts) + 4.5, 3.6), layout="constrained")
   x = np.arange(len(res.cohorts))
   for off, key, colour, lab in ((-0.2, "recorded_pi", "tab:blue", "plug-in"),
                                 (0.0, "recorded_pi_mm", "tab:green", "Miller–Madow"),
@@ -226,8 +226,8 @@ def recorded_pi(path, res: R.Results):
              label=f"bound log2 {res.exp.metrics.record_bins ** 2}")
   ax.set_xticks(x, [c.label for c in res.cohorts])
   ax.set(xlabel="configuration (robots-controllers)", ylabel="recorded-data PI per robot [bits]",
-         title=f"Recorded-data PI, {res.exp.metrics.record_bins} bins per wheel (mean ± sd over seeds)")
-  ax.legend(fontsize=7, loc="lower right")
+         title=f"Recorded-data PI, {res.exp.metrics.record_bins} bins per wheel\n(mean ± sd over seeds)")
+  ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))  # outside: never over a bar
   _save(fig, path)
 
 
