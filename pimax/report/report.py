@@ -199,7 +199,7 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   if res.exp.physics_axes():
     _lags(res)
     fig("sweep_wheel_lag.png", figures.sweep, figs / "sweep_wheel_lag.png", list(res.rows), "wheel_lag",
-        "fraction of a command step a wheel covers in one control period")
+        "wheel lag: fraction of a command step\ncovered in one control period")
   if len(res.exp.seed_list) >= 64:
     figures.seeds(figs / "seeds_pi_hist.png", figs / "seeds_ci.png", res.rows)
     made += ["seeds_pi_hist.png", "seeds_ci.png"]
