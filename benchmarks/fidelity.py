@@ -15,7 +15,8 @@ other physics):
                equivalence within a margin, at level 0.05; and the smallest margin the seeds
                support (|difference| + t_0.95 * its standard error)
 
-  python benchmarks/fidelity.py --baseline results/fidelity/default --candidate results/fidelity/fast
+  python benchmarks/fidelity.py --baseline results/fidelity/root-front --candidate results/fidelity/root-centre \
+      --name centre --out results/bench/fidelity_root.json
 """
 
 from __future__ import annotations
