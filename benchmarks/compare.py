@@ -38,17 +38,21 @@ import time
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import common  # noqa: E402
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
+# one_call: a control step's substeps in one MJX-Warp call (always so in the engine since; a
+# physics-level switch here, for the "before" rows).
 BEFORE = dict(physics=dict(timestep=0.01, substeps=10, integrator="Euler", root="front"), fuse="length",
-              warp_graph=False)
-VARIANTS = {"before": BEFORE, "after": dict(physics={}, fuse=None, warp_graph=True)}
+              one_call=False)
+VARIANTS = {"before": BEFORE, "after": dict(physics={}, fuse=None, one_call=True)}
 # Each lever alone on top of "before" (physics-only microbenchmarks; "world" needs the grid).
 LEVERS = {
     "before": {},
     "dt 0.025 x 4, implicitfast": dict(timestep=0.025, substeps=4, integrator="implicitfast"),
     "root at the centre robot": dict(root="centre"),
-    "substeps in one warp call": dict(warp_graph=True),
+    "substeps in one warp call": dict(one_call=True),
     "iterations 2, ls_iterations 3": dict(iterations=2, ls_iterations=3),
     "tolerance 1e-4": dict(tolerance=1e-4),
 }
@@ -64,7 +68,7 @@ def experiment(variant: dict, impl: str, seeds: int, chunk: int, **over):
   """configs/paper.toml with a variant's physics and program, the seeds and chunk given."""
   from pimax import config
   data = config.load(ROOT / "configs" / "paper.toml").to_dict()
-  data.update(seeds=seeds, impl=impl, chunk=chunk, warp_graph=variant["warp_graph"], **over)
+  data.update(seeds=seeds, impl=impl, chunk=chunk, simulator="mjx", **over)
   if variant["fuse"]:
     data["fuse"] = variant["fuse"]
   data["physics"] = dict(data["physics"], **variant["physics"])
@@ -97,13 +101,14 @@ def bench_engine(exp, chunks: int = 3, save: bool = True) -> dict:
   per_step = float(np.median(times)) / exp.chunk
   save_s = 0.0
   if save:
-    d = pathlib.Path(f"/tmp/pimax-bench-{time.time_ns()}")
-    mngr = checkpoint.manager(d)
-    t1 = time.perf_counter()
-    checkpoint.save(mngr, exp.chunk, engine, state)
-    mngr.wait_until_finished()
-    save_s = time.perf_counter() - t1
-    mngr.close()
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="pimax-bench-") as d:
+      mngr = checkpoint.manager(pathlib.Path(d))
+      t1 = time.perf_counter()
+      checkpoint.save(mngr, exp.chunk, engine, state)
+      mngr.wait_until_finished()
+      save_s = time.perf_counter() - t1
+      mngr.close()
   n_ckpt = exp.steps // exp.checkpoint_every
   failed = int(sum((np.asarray(s.failed_at) >= 0).sum() for s in state.runs))
   runs = len(plan.runs)
@@ -158,11 +163,11 @@ def main():
   impl = plan_mod.resolve_impl(args.impl, jax.default_backend())
   out = args.out or ROOT / "results" / "bench" / f"compare_{device.replace(' ', '_')}.json"
   out.parent.mkdir(parents=True, exist_ok=True)
-  res = json.loads(out.read_text()) if out.is_file() else {}
+  out = common.new_path(out)  # one new file per call: sections of two calls never mix
+  res = dict(common.provenance())
   res.update(card=device, impl=impl, platform=jax.devices()[0].platform, host_cpus=os.cpu_count(), threads=args.threads,
              jax=jax.__version__, mujoco=mujoco.__version__, python=platform.python_version(),
-             variants={k: VARIANTS[k] for k in args.variants.split(",")},
-             command="python benchmarks/compare.py " + " ".join(sys.argv[1:]))
+             variants={k: VARIANTS[k] for k in args.variants.split(",")})
   res.setdefault("skipped", [])
   variants = args.variants.split(",")
   ints = lambda s: [int(x) for x in s.split(",") if x]
@@ -238,8 +243,8 @@ def main():
       if time.perf_counter() - t_start > args.budget_s:
         res["skipped"].append(f"lever {name}")
         continue
-      graph = over.get("warp_graph", False)
-      p = dataclasses.replace(base, **{k: v for k, v in over.items() if k != "warp_graph"})
+      graph = over.get("one_call", False)
+      p = dataclasses.replace(base, **{k: v for k, v in over.items() if k != "one_call"})
       row = physics_bench.bench_mjx(5, args.lever_batch, args.control_steps, p, impl, graph)
       row.update(lever=name)
       res["levers"].append(row)
@@ -247,7 +252,7 @@ def main():
       save()
     from pimax import config
     for v in variants:  # the paper grid's physics: three batches one after another, or one world
-      p, graph = params_of(VARIANTS[v]), VARIANTS[v]["warp_graph"]
+      p, graph = params_of(VARIANTS[v]), VARIANTS[v]["one_call"]
       fuse = plan_mod.resolve_fuse(VARIANTS[v]["fuse"] or config.Experiment().fuse, jax.default_backend())
       chains = [(1, 3, 5)] if fuse == "world" else [1, 3, 5]
       rows = [physics_bench.bench_mjx(c, 2 * args.grid_seeds, 2, p, impl, graph,
@@ -270,7 +275,7 @@ def main():
     res[name] = {}
     for v in variants:
       res[name][v] = []
-      p, graph = params_of(VARIANTS[v]), VARIANTS[v]["warp_graph"]
+      p, graph = params_of(VARIANTS[v]), VARIANTS[v]["one_call"]
       for x in values:
         if time.perf_counter() - t_start > args.budget_s:
           res["skipped"].append(f"{name} {v} {x}")

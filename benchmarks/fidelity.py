@@ -1,9 +1,9 @@
-"""Is a faster physics setting the same experiment? Fidelity of candidate physics against the
-default, judged physically and statistically (the chain is chaotic: any two integrators
-diverge, so trajectories are not compared).
+"""Is a faster physics setting (or another simulator) the same experiment? Fidelity of a
+candidate against a baseline, judged physically and statistically (the chain is chaotic: any
+two integrators diverge, so trajectories are not compared).
 
 Not a test. For each candidate results directory against a baseline one (same experiment,
-other physics):
+other physics or simulator):
 
   physics      MuJoCo C on the candidate's parameters: wheel lag (fraction of a -3/4 -> +3/4
                command step covered in one control period) within 5 % (relative) of a
@@ -13,10 +13,17 @@ other physics):
   statistics   per configuration, final intrinsic PI, recorded PI (Miller-Madow), coverage
                entropy and windowed coverage over seeds: two one-sided Welch t tests (TOST) of
                equivalence within a margin, at level 0.05; and the smallest margin the seeds
-               support (|difference| + t_0.95 * its standard error)
+               support (|difference| + t_0.95 * its standard error). Margins: fixed per metric
+               (--margins fixed, the MARGINS below), or set per configuration and metric from
+               the seed spread (--margins spread: SPREAD x the baseline's standard deviation
+               over seeds, half a standard deviation: a small effect)
+The physics checks run only where the candidate's physics differ from the baseline's. One new
+JSON per call, with the command, commit, machine and versions.
 
   python benchmarks/fidelity.py --baseline results/fidelity/root-front --candidate results/fidelity/root-centre \
       --name centre --out results/bench/fidelity_root.json
+  python benchmarks/fidelity.py --baseline DIR_MJX --candidate DIR_MUJOCO --name mujoco --margins spread \
+      --out results/bench/fidelity_simulator.json
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import argparse
 import dataclasses
 import json
 import pathlib
+import sys
 
 import numpy as np
 import scipy.stats
@@ -34,10 +42,31 @@ from pimax.chain import probe
 from pimax.chain.params import ChainParams
 from pimax.report import stats
 
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import sanity as sanity_check  # noqa: E402
+
 # The physics defaults of config.json schema 1 (pimax before the latency work): a schema-1
 # directory is read with these, explicitly, here only.
 SCHEMA_1_PHYSICS = dict(timestep=0.01, substeps=10, integrator="Euler", root="front")
 
+def tost(x, y, margin: float) -> tuple[float, float]:
+  """Two one-sided Welch t tests that mean(x) - mean(y) lies within ±margin (equivalence).
+  Returns (the difference of the means, p): equivalent at level a if p < a."""
+  x, y = _finite(x), _finite(y)
+  if len(x) < 2 or len(y) < 2:
+    return math.nan, math.nan
+  lower = scipy.stats.ttest_ind(x + margin, y, equal_var=False, alternative="greater").pvalue
+  upper = scipy.stats.ttest_ind(x - margin, y, equal_var=False, alternative="less").pvalue
+  return float(x.mean() - y.mean()), float(max(lower, upper))
+
+
+
+def _finite(x) -> np.ndarray:
+  x = np.asarray(x, float)
+  return x[np.isfinite(x)]
+
+
+SPREAD = 0.5
 MARGINS = {"intrinsic_pi_final": 0.05, "recorded_pi_mm": 0.10, "coverage_entropy_final": 0.15,
            "windowed_coverage_mean": 0.15}
 LEVEL = 0.05
@@ -53,6 +82,7 @@ class Runs:
   steps: int
   seeds: int
   fuse: str
+  simulator: str
 
 
 def load(d: pathlib.Path) -> Runs:
@@ -69,14 +99,14 @@ def load(d: pathlib.Path) -> Runs:
   for r in rows:
     by.setdefault(r["label"], []).append(r)
   seeds = exp["seeds"] if isinstance(exp["seeds"], int) else len(exp["seeds"])
-  return Runs(d, physics, by, exp["steps"], seeds, str(exp.get("fuse")))
+  return Runs(d, physics, by, exp["steps"], seeds, str(exp.get("fuse")), meta["layout"].get("simulator", "mjx"))
 
 
 def physics_checks(p: ChainParams) -> dict:
   ref = dataclasses.replace(p, timestep=0.002, substeps=int(round(p.control_dt / 0.002)))
   lag, slip = probe.lag_and_slip(p)
   lag_ref, slip_ref = probe.lag_and_slip(ref)
-  sane = {n: probe.sanity(p, n, seed=n) for n in (1, 3, 5)}
+  sane = {n: sanity_check.sanity(p, n, seed=n) for n in (1, 3, 5)}
   ok_sane = all(s["finite"] and s["max_hinge"] <= p.hinge_range + 0.05 and
                 s["max_xy"] <= p.arena_side / 2 - p.body_diameter / 2 + 0.01 and s["min_up"] > 0.999
                 for s in sane.values())
@@ -85,15 +115,16 @@ def physics_checks(p: ChainParams) -> dict:
               passed=bool(abs(lag - lag_ref) / lag_ref <= 0.05 and abs(slip) <= 0.05 and ok_sane))
 
 
-def equivalence(base: Runs, cand: Runs) -> list[dict]:
+def equivalence(base: Runs, cand: Runs, margins: str = "fixed") -> list[dict]:
   rows = []
   for label, brows in base.by_config.items():
     crows = cand.by_config.get(label)
     if crows is None:
       continue
-    for key, margin in MARGINS.items():
+    for key, fixed in MARGINS.items():
       x, y = R.finite(crows, key), R.finite(brows, key)
-      diff, p = stats.tost(x, y, margin)
+      margin = SPREAD * stats.sd(y) if margins == "spread" else fixed
+      diff, p = tost(x, y, margin)
       se = float(np.sqrt(x.var(ddof=1) / len(x) + y.var(ddof=1) / len(y)))
       dof = len(x) + len(y) - 2
       t = float(scipy.stats.t.ppf(1 - LEVEL, dof))
@@ -132,25 +163,32 @@ def main():
   ap.add_argument("--baseline", type=pathlib.Path, required=True)
   ap.add_argument("--candidate", type=pathlib.Path, action="append", required=True)
   ap.add_argument("--name", action="append", default=None, help="a label per candidate")
+  ap.add_argument("--margins", choices=["fixed", "spread"], default="fixed",
+                  help="fixed per metric (MARGINS), or SPREAD x the baseline's seed sd per configuration")
   ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/bench/fidelity.json"))
   args = ap.parse_args()
+  import common
   base = load(args.baseline)
   names = args.name or [c.name for c in args.candidate]
-  out = dict(baseline=dict(dir=str(args.baseline), physics=base.physics, steps=base.steps, seeds=base.seeds,
-                           fuse=base.fuse),
-             margins=MARGINS, level=LEVEL, candidates={})
+  out = dict(common.provenance(),
+             baseline=dict(dir=str(args.baseline), physics=base.physics, steps=base.steps, seeds=base.seeds,
+                           fuse=base.fuse, simulator=base.simulator),
+             margins=dict(rule=args.margins, fixed=MARGINS, spread=SPREAD), level=LEVEL, candidates={})
   cands = {}
   for name, d in zip(names, args.candidate):
     cand = load(d)
     cands[name] = cand
     p = ChainParams(**{k: v for k, v in cand.physics.items() if k in ChainParams.__dataclass_fields__})
-    eq = equivalence(base, cand)
-    phys = physics_checks(p)
+    eq = equivalence(base, cand, args.margins)
+    phys = physics_checks(p) if cand.physics != base.physics else dict(passed=True, note="the baseline's physics")
     out["candidates"][name] = dict(dir=str(d), physics=cand.physics, fuse=cand.fuse, steps=cand.steps, seeds=cand.seeds,
-                                   physics_checks=phys, equivalence=eq,
+                                   simulator=cand.simulator, physics_checks=phys, equivalence=eq,
                                    all_equivalent=all(r["equivalent"] for r in eq))
-    print(f"\n{name}: lag {phys['lag']:.3f} (reference {phys['lag_reference']:.3f}, {phys['lag_rel_dev']:.1%}), "
-          f"slip {phys['slip']:.1%}, sanity {'ok' if phys['passed'] else 'FAILED'}")
+    if "lag" in phys:
+      print(f"\n{name}: lag {phys['lag']:.3f} (reference {phys['lag_reference']:.3f}, {phys['lag_rel_dev']:.1%}), "
+            f"slip {phys['slip']:.1%}, sanity {'ok' if phys['passed'] else 'FAILED'}")
+    else:
+      print(f"\n{name}: {cand.simulator} against {base.simulator}, the same physics")
     print(f"{'config':<8}{'metric':<26}{'baseline':>16}{'candidate':>16}{'diff':>8}{'90% CI':>18}{'margin':>8}"
           f"{'p':>9}{'smallest':>9}")
     for r in eq:
@@ -158,10 +196,9 @@ def main():
             f"{r['candidate_mean']:>9.3f}±{r['candidate_sd']:.3f}{r['difference']:>+8.3f}"
             f"{'[%+.3f, %+.3f]' % tuple(r['ci90']):>18}{r['margin']:>8.2f}{r['p_tost']:>9.2g}"
             f"{r['smallest_supported_margin']:>9.3f}{'' if r['equivalent'] else '  not shown'}")
-  args.out.parent.mkdir(parents=True, exist_ok=True)
-  args.out.write_text(json.dumps(out, indent=2))
-  plot(args.out.with_suffix(".png"), base, cands)
-  print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+  path = common.write(args.out, out)
+  plot(path.with_suffix(".png"), base, cands)
+  print(f"wrote {path} and {path.with_suffix('.png')}")
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def _chains(chains) -> tuple:
   return (chains,) if isinstance(chains, int) else tuple(chains)
 
 
-def bench_mjx(chains, batch: int, control_steps: int, params: ChainParams, impl: str, warp_graph: bool = True,
+def bench_mjx(chains, batch: int, control_steps: int, params: ChainParams, impl: str, one_call: bool = True,
               repeats: int = 3, trace_dir=None) -> dict:
   """One world of ``chains`` (a chain length, or several sharing a world), ``batch`` worlds,
   random commands: µs per batched control step and physics steps per second. With
@@ -36,7 +36,7 @@ def bench_mjx(chains, batch: int, control_steps: int, params: ChainParams, impl:
   n_robots = sum(chains)
   m = chain.build(chains, params)
   mm = step.put_model(m, impl=impl)
-  one = step.make_step(m, chains, params, warp_graph)
+  one = step.make_step(m, chains, params, one_call)
   d0 = step.make_data(m, mm, n_robots, batch)
 
   def run(data, key):
@@ -66,7 +66,7 @@ def bench_mjx(chains, batch: int, control_steps: int, params: ChainParams, impl:
   finite = bool(np.all(np.isfinite(np.asarray(s))))
   phys = control_steps * params.substeps
   row = dict(engine=f"mjx-{impl}", chains=list(chains), robots=n_robots, batch=batch, substeps=params.substeps,
-             warp_graph=warp_graph, physics_steps_per_s=batch * phys / t, latency_us_per_physics_step=t / phys * 1e6,
+             one_call=one_call, physics_steps_per_s=batch * phys / t, latency_us_per_physics_step=t / phys * 1e6,
              latency_us_per_control_step=t / control_steps * 1e6, first_call_s=compile_s, timed_s=t, finite=finite)
   if trace_dir is not None:
     import pathlib

@@ -36,6 +36,9 @@ def _parser() -> argparse.ArgumentParser:
               help="override a config value, the value parsed as TOML, e.g. --set seeds=8 --set "
                    "'learning.schedule=\"floored\"' (repeatable)")
   quiet = dict(action="store_true", help="no progress bar")
+  threads = dict(type=int, default=None, metavar="N",
+                 help="MuJoCo C threads for the mujoco simulator (default: every core this process may use); "
+                      "results do not depend on it")
 
   runp = sub.add_parser("run", help="run an experiment file", formatter_class=fmt,
                         description="Run an experiment file (TOML, see configs/) into a results directory.")
@@ -46,17 +49,20 @@ def _parser() -> argparse.ArgumentParser:
                     help="start every run from the learners, keys and physics of its match in a parent results "
                          "directory's checkpoint (default step: the latest)")
   runp.add_argument("--fresh-physics", action="store_true", help="with --from: copy only the learners and keys")
+  runp.add_argument("--threads", **threads)
   runp.add_argument("--quiet", **quiet)
 
   res = sub.add_parser("resume", help="continue an experiment from its latest checkpoint", formatter_class=fmt)
   res.add_argument("dir", type=pathlib.Path, help="results directory of an interrupted run")
   res.add_argument("--set", **dict(sets, help="only to check: a resume with a changed config is refused"))
+  res.add_argument("--threads", **threads)
   res.add_argument("--quiet", **quiet)
 
   ana = sub.add_parser("analyze", help="freeze the learned controllers of DIR and record a run of them",
                        formatter_class=fmt)
   ana.add_argument("dir", type=pathlib.Path, help="a finished results directory; writes DIR/analysis/")
   ana.add_argument("--steps", type=int, default=36_000, help="control steps of the analysis run")
+  ana.add_argument("--threads", **threads)
   ana.add_argument("--quiet", **quiet)
 
   rep = sub.add_parser("report", help="figures, a table and the tested findings of DIR", formatter_class=fmt)
@@ -71,9 +77,12 @@ def _parser() -> argparse.ArgumentParser:
   ani = sub.add_parser("animate", help="a GIF of learned chains seen from above (from DIR/analysis)",
                        formatter_class=fmt)
   ani.add_argument("dir", type=pathlib.Path, help="a results directory with an analysis run (`pimax analyze`)")
-  ani.add_argument("--out", type=pathlib.Path, default=None, help="the GIF (default DIR/figures/chains.gif)")
+  ani.add_argument("--out", type=pathlib.Path, default=None,
+                   help="the file written (default: DIR/figures/chains.gif, or chains.png with --still)")
   ani.add_argument("--seconds", type=float, default=60.0, help="simulated seconds shown")
   ani.add_argument("--fps", type=int, default=10, help="frames per second of the GIF")
+  ani.add_argument("--still", type=float, default=None, metavar="T",
+                   help="write one frame, at T simulated seconds, as a PNG instead of the GIF (default: the GIF)")
 
   slim = sub.add_parser("slim", help="keep only what DIR's figures and animation are drawn from (to commit or share)",
                         formatter_class=fmt)
@@ -112,26 +121,25 @@ def _dispatch(args) -> int:
   if args.cmd == "run":
     exp = config.load(args.config, args.set)  # before JAX is imported: a bad file fails at once
     if args.from_:
-      exp.init.parent = args.from_
-      exp.init.fresh_physics = exp.init.fresh_physics or args.fresh_physics
-      config.validate(exp)
-    out = args.out or pathlib.Path("results") / exp.name
-    check_out(out, exp)
+      exp = config.with_values(exp, dict(init=dict(parent=args.from_,
+                                                   fresh_physics=exp.init.fresh_physics or args.fresh_physics)))
     if exp.init.parent:
       from pimax import results
-      from pimax.engine.branch import parse_from
-      results.read_config(parse_from(exp.init.parent)[0])
-    return _engine(lambda api: api.run(exp, out, quiet=args.quiet), out)
+      results.read_config(config.parse_parent(exp.init.parent)[0])
+    out = args.out or pathlib.Path("results") / exp.name
+    check_out(out, exp)
+    return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out)
   if args.cmd == "resume":
     from pimax import results
     results.read_config(args.dir)
-    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet), args.dir)
+    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads), args.dir)
   if args.cmd == "analyze":
     from pimax import results
     results.load(args.dir)  # finished?
     if args.steps < 1:
       raise CliError(f"--steps={args.steps}: must be >= 1")
-    return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet), args.dir / "analysis")
+    return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet, threads=args.threads),
+                   args.dir / "analysis")
   if args.cmd == "report":
     from pimax.report import report
     out = report.report(args.dir, args.incremental, args.upscaled, args.scratch)
@@ -141,7 +149,7 @@ def _dispatch(args) -> int:
     return 0
   if args.cmd == "animate":
     from pimax.report import animate
-    path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps)
+    path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps, still=args.still)
     print(f"wrote {path}")
     return 0
   if args.cmd == "slim":
@@ -233,11 +241,12 @@ def _table(plan, rows, timing, out: pathlib.Path) -> None:
   for c in plan.cohorts:
     rs = [r for r in rows if r["cohort"] == c.index]
     col = lambda k: np.array([float(r[k]) for r in rs], float)
-    pi, mm, null, wc = col("intrinsic_pi_final"), col("recorded_pi_mm"), col("recorded_pi_null"), col("windowed_coverage_mean")
+    pi, mm, null, wc = col("intrinsic_pi_final"), col("recorded_pi_mm"), col("recorded_pi_mm_null"), col("windowed_coverage_mean")
     print(f"{c.label:<9}{len(rs):>5}  {stats.mean_sd(pi):>15}  {np.nanmean(pi) / rs[0]['intrinsic_pi_bound']:>8.0%}  "
           f"{stats.mean_sd(mm):>16}  {np.nanmean(null):>6.2f}  {stats.mean_sd(wc):>13}")
   print("bits; ± is the standard deviation over seeds (ddof 1, as in report.md); 'of bound' is the mean "
-        "final intrinsic PI over its bound log2 S; null: recorded PI with the pairing broken (estimator bias)")
+        "final intrinsic PI over its bound log2 S; null: the same Miller–Madow estimate with the pairing of "
+        "X_t and X_t+1 broken (its bias)")
   failed = [r for r in rows if r["status"] == "failed"]
   if failed:
     print(f"{len(failed)} run(s) FAILED (NaN or physics blow-up in their world), frozen there: " + "; ".join(

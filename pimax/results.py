@@ -1,17 +1,23 @@
-"""The results layer: one writer and one reader of a results directory.
+"""The results layer: one writer and one reader of a results directory. A leaf: it writes and
+reads files, imports neither the engine nor the report, and computes only what the summary
+rows are made of; whoever else computes a value passes it in.
 
   config.json     schema version, the fully resolved experiment, every physics point in full
                   (each ChainParams field, with the wheel lag and slip it makes), the
-                  fingerprint of each chain model, the layout, the parent of a branch, versions
+                  fingerprint of each chain model, the layout, the cohorts (each one's static
+                  shape and runs), the simulator and why, the parent of a branch, versions
   checkpoints/    orbax checkpoints (`pimax.engine.checkpoint`)
+  timing.json     wall time, steps and compilation per segment (the run, each resume), the
+                  simulator, threads and the machine
   summary.csv     one row per run
   cohort_<i>.npz  time series and final learners of cohort i (keys in `write`)
-  seed.npz        the seeded policies of a combined-from-split branch
+  seed.npz        the seeded policies of a combined-from-split branch (kept across a resume)
   intrinsic_pi.png
 
-`load(dir)` returns a typed `Results` (the Experiment, the layout and physics, the summary
-rows with numbers as numbers, every cohort's arrays) for resume, analyze, branch and report.
-Reading a results directory imports neither JAX nor MuJoCo.
+`load(dir)` returns a typed `Results` (the Experiment, the layout and physics, the cohorts as
+config.json recorded them, the summary rows with numbers as numbers, every cohort's arrays)
+for resume, analyze, branch and report. Reading a results directory imports neither JAX nor
+MuJoCo.
 """
 
 from __future__ import annotations
@@ -21,71 +27,85 @@ import dataclasses
 import json
 import math
 import pathlib
-import platform
 
 import numpy as np
 
-import pimax
 from pimax import config as cfg
-from pimax.engine import plan as plan_mod
 
 SUMMARY = ("run", "cohort", "label", "robots", "control", "bins", "seed")
 METRICS = ("status", "failed_at", "intrinsic_pi_final", "intrinsic_pi_bound", "recorded_pi", "recorded_pi_mm",
-           "recorded_pi_null", "recorded_pi_null_sd", "coverage_entropy_final", "windowed_coverage_mean")
+           "recorded_pi_null", "recorded_pi_null_sd", "recorded_pi_mm_null", "recorded_pi_mm_null_sd",
+           "coverage_entropy_final", "windowed_coverage_mean")
+
+
+# Keys an older pimax wrote that no longer change a run: read and ignored.
+RETIRED = ("warp_graph",)  # MJX-Warp's substeps in one call, now always
 
 
 class NotResults(ValueError):
   """A directory that is not (or not yet, or no longer) a readable results directory."""
 
 
+@dataclasses.dataclass(frozen=True)
+class CohortInfo:
+  """One cohort as config.json records it: its static shape and its runs."""
+
+  index: int
+  robots: int
+  control: str
+  bins: int
+  runs: tuple  # config.Run, in run order
+
+  @property
+  def label(self) -> str:
+    return cfg.label(self.robots, self.control, self.bins)
+
+  @property
+  def n_ctrl(self) -> int:
+    return cfg.controllers(self.robots, self.control)
+
+  @property
+  def n_states(self) -> int:
+    return cfg.sensor_states(self.control, self.bins)
+
+  @property
+  def bound(self) -> float:
+    """The intrinsic-PI bound of one controller: log2 S."""
+    return math.log2(self.n_states)
+
+  @property
+  def size(self) -> int:
+    return len(self.runs)
+
+
+def cohorts_of(exp: cfg.Experiment, meta: dict) -> tuple:
+  """The cohorts config.json recorded ("cohorts"); a directory written before that record
+  existed groups its runs as every pimax has: by (robots, control, bins) in run order."""
+  runs = exp.runs()
+  if "cohorts" in meta:
+    return tuple(CohortInfo(index=c["index"], robots=c["robots"], control=c["control"], bins=c["bins"],
+                            runs=tuple(runs[i] for i in c["runs"])) for c in meta["cohorts"])
+  return tuple(CohortInfo(index=i, robots=k[0], control=k[1], bins=k[2], runs=v)
+               for i, (k, v) in enumerate(exp.cohorts().items()))
+
+
 # ------------------------------------------------------------------------------ config.json
 
 
-def physics_points(exp: cfg.Experiment) -> list[dict]:
-  """Every physics point in full (each ChainParams field), with the wheel lag and slip it makes
-  (MuJoCo C step response, `pimax.chain.probe`)."""
-  from pimax.chain import probe
-  out = []
-  for point in exp.physics_points():
-    params = cfg.resolved_params(point)
-    lag, slip = probe.lag_and_slip(params)
-    out.append(dict(dataclasses.asdict(params), wheel_lag=lag, slip=slip))
-  return out
-
-
-def model_fingerprints(plan: plan_mod.Plan) -> dict:
-  """'<robots>/<point>' -> {"model": fingerprint of that chain's compiled model, "state": of its
-  integration-state layout}, for every chain length and physics point of the experiment (a
-  run's saved physics is its chain's state)."""
-  from pimax.chain import model as chain_model
-  points = plan.exp.physics_points()
-  return {f"{r}/{i}": dict(model=chain_model.fingerprint(r, cfg.resolved_params(p)),
-                           state=chain_model.state_fingerprint(r, cfg.resolved_params(p)))
-          for r in plan.exp.robots for i, p in enumerate(points)}
-
-
-def software() -> dict:
-  import jax
-  import mujoco
-  dev = jax.devices()[0]
-  return dict(pimax=pimax.__version__, jax=jax.__version__, mujoco=mujoco.__version__, numpy=np.__version__,
-              python=platform.python_version(), device=getattr(dev, "device_kind", dev.platform))
-
-
-def write_config(out: pathlib.Path, plan: plan_mod.Plan, parent: dict | None = None) -> dict:
-  data = dict(schema_version=cfg.SCHEMA_VERSION, experiment=plan.exp.to_dict(), physics=physics_points(plan.exp),
-              models=model_fingerprints(plan), layout=plan.layout(), parent=parent, software=software())
+def write_config(out: pathlib.Path, data: dict) -> None:
+  out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
   (out / "config.json").write_text(cfg.dumps(data))
-  return data
 
 
 def read_config(d: pathlib.Path) -> tuple[cfg.Experiment, dict]:
   """(the typed experiment, the whole config.json) of a results directory."""
   d = pathlib.Path(d)
   f = d / "config.json"
-  if not d.is_dir():
+  if not d.exists():
     raise NotResults(f"{d}: no such directory, not a results directory")
+  if not d.is_dir():
+    raise NotResults(f"{d}: a file, not a results directory")
   if not f.is_file():
     raise NotResults(f"{d}: no config.json, not a results directory")
   try:
@@ -97,102 +117,128 @@ def read_config(d: pathlib.Path) -> tuple[cfg.Experiment, dict]:
     raise NotResults(f"{d}: config.json schema version {version or 1}, this pimax reads "
                      f"{cfg.SCHEMA_VERSION}; it was written by another pimax (with other physics "
                      f"defaults), so it is not reinterpreted: rerun it with this one")
+  data = {k: v for k, v in meta["experiment"].items() if k not in RETIRED}
+  data.setdefault("simulator", "mjx")  # written before the simulator was a choice: every such run was MJX
   try:
-    exp = cfg.from_dict(meta["experiment"])
+    exp = cfg.from_dict(data)
   except cfg.ConfigError as e:
     raise NotResults(f"{f}: {e}")
   return exp, meta
 
 
-def check_same_model(meta: dict, plan: plan_mod.Plan, what: str) -> None:
-  """Refuses, naming the difference, when the models or resolved physics differ."""
-  now = dict(physics=[{k: v for k, v in p.items() if k not in ("wheel_lag", "slip")} for p in physics_points(plan.exp)],
-             models=model_fingerprints(plan))
-  then = dict(physics=[{k: v for k, v in p.items() if k not in ("wheel_lag", "slip")} for p in meta["physics"]],
-              models=meta["models"])
-  if now["physics"] != then["physics"]:
-    diffs = [d for a, b in zip(then["physics"], now["physics"]) for d in cfg.diff(a, b, "physics.")]
-    raise NotResults(f"refusing to {what}: its physics differ from this pimax's: "
-                     + ("; ".join(diffs) if diffs else "another number of physics points"))
-  if now["models"] != then["models"]:
-    bad = [k for k in sorted(set(now["models"]) | set(then["models"])) if now["models"].get(k) != then["models"].get(k)]
-    raise NotResults(f"refusing to {what}: the compiled chain model differs (fingerprint of robots/point "
-                     f"{', '.join(bad)}), e.g. another MuJoCo or another qpos layout")
+def write_timing(out: pathlib.Path, segment: dict) -> None:
+  """timing.json: one record per segment of the run (the run, each resume, an analysis):
+  wall time, steps, compilation, simulator, threads, the machine. A segment is rewritten as it
+  goes (at every checkpoint), so a killed run keeps what it had timed."""
+  path = pathlib.Path(out) / "timing.json"
+  segments = json.loads(path.read_text())["segments"] if path.is_file() else []
+  segments = [s for s in segments if s.get("began") != segment["began"]] + [segment]
+  path.write_text(json.dumps(dict(wall_s=sum(s["wall_s"] for s in segments), segments=segments), indent=2))
+
+
+def read_timing(d: pathlib.Path) -> dict | None:
+  path = pathlib.Path(d) / "timing.json"
+  return json.loads(path.read_text()) if path.is_file() else None
+
+
+def write_seed(out: pathlib.Path, seeded: dict) -> None:
+  """seed.npz: per cohort index, the seeded policies (runs, C, S, A) and their intrinsic PI
+  (runs, C) of a combined-from-split branch, for its L2 distance at the end (a resume reads it
+  back: the parent's checkpoint may be gone by then)."""
+  out = pathlib.Path(out)
+  out.mkdir(parents=True, exist_ok=True)
+  np.savez_compressed(out / "seed.npz", **{f"{k}_{i}": v for i, d in seeded.items() for k, v in d.items()})
+
+
+def read_seed(d: pathlib.Path) -> dict:
+  """seed.npz as written by `write_seed` ({} where there is none)."""
+  f = pathlib.Path(d) / "seed.npz"
+  if not f.is_file():
+    return {}
+  out: dict = {}
+  with np.load(f) as z:
+    for name in z.files:
+      key, i = name.rsplit("_", 1)
+      out.setdefault(int(i), {})[key] = z[name]
+  return out
 
 
 # ------------------------------------------------------------------------------ writing
 
 
-def _row_values(exp: cfg.Experiment, run: plan_mod.RunSpec) -> dict:
-  out = {f"physics.{k}": v for k, v in run.physics.items()}
+def _row_values(exp: cfg.Experiment, run: cfg.Run) -> dict:
+  out = {f"physics.{k}": v for k, v in run.physics}
   swept = exp.learning_axes()
   out.update({k: v for k, v in run.values().items() if k in swept})
   return out
 
 
-def write(out: pathlib.Path, plan: plan_mod.Plan, saved: list[dict], finals: list, streams: list) -> list[dict]:
-  """summary.csv, cohort_<i>.npz and intrinsic_pi.png from the final state (host arrays of each
-  cohort's real runs: `saved` from `program.host_saveable`, `finals` from the engine's
-  `finals`, `streams` from the loop). Returns the summary rows.
+def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], finals: list, streams: list,
+          seeded: dict | None = None, writer: bool = True) -> list[dict]:
+  """summary.csv and cohort_<i>.npz from the final state: per cohort (`CohortInfo`), host
+  arrays of its real runs (`saved`: the engine's saveable dicts; `finals`: recorded PI
+  plug-in, Miller–Madow and null; `streams`: the analysis streams or None); ``seeded``: per
+  cohort index the seeded policies of a combined-from-split branch (`write_seed`'s dict). Each
+  estimator's null is its own: recorded_pi_null (plug-in) beside recorded_pi, and
+  recorded_pi_mm_null (Miller–Madow) beside recorded_pi_mm.
+  Returns the summary rows; ``writer`` false (a process other than the first) writes nothing.
 
   npz keys (r runs of the cohort, C controllers, L = steps/log_every):
     run_index (r,), seed (r,), log_step (L,), intrinsic_pi (r, L, C), coverage_entropy (r, L),
     windowed_coverage (r, steps/coverage_window), traj_head (r, n, 2), traj_tail (r, n, 2)
     [centre robot, NaN where not reached], recorded_pi, recorded_pi_mm (r, robots),
-    recorded_pi_null (r, robots, null_shifts), coverage_counts (r, G*G), alpha (r, C, S, A),
+    recorded_pi_null, recorded_pi_mm_null (r, robots, null_shifts), coverage_counts (r, G*G), alpha (r, C, S, A),
     p (r, C, S), delta (r, C, S, A, S), n (r, C), n_sa (r, C, S, A), failed_at (r,);
     with metrics.streams: sensors (r, steps, 2 robots), actions (r, steps, C) and
     positions (r, steps, robots, 2) [every robot, metres].
   """
-  exp = plan.exp
-  seed_file = out / "seed.npz"
-  seeded = dict(np.load(seed_file)) if seed_file.is_file() else {}
-  rows, pi_logs = [], []
-  for i, (c, a, fin, ys) in enumerate(zip(plan.cohorts, saved, finals, streams)):
-    plug, mm, null = (np.array(x, dtype=np.float32) for x in fin)
+  out = pathlib.Path(out)
+  seeded = seeded or {}
+  rows = []
+  for c, a, fin, ys in zip(cohorts, saved, finals, streams):
+    i = c.index
+    plug, mm, null, mm_null = (np.array(x, dtype=np.float32) for x in fin)
     failed = a["failed_at"] >= 0
-    plug[failed], mm[failed], null[failed] = np.nan, np.nan, np.nan
+    for x in (plug, mm, null, mm_null):
+      x[failed] = np.nan
     arrays = dict(
         run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
-        log_step=np.arange(1, c.sizes.logs + 1) * exp.metrics.log_every,
+        log_step=np.arange(1, a["pi_log"].shape[1] + 1) * exp.metrics.log_every,
         intrinsic_pi=a["pi_log"], coverage_entropy=a["cov_log"], windowed_coverage=a["win_log"],
         traj_head=a["traj_head"], traj_tail=a["traj_tail"], recorded_pi=plug, recorded_pi_mm=mm,
-        recorded_pi_null=null,
+        recorded_pi_null=null, recorded_pi_mm_null=mm_null,
         coverage_counts=a["cov_counts"], failed_at=a["failed_at"], **a["learner"])
     if ys is not None:
       arrays.update(sensors=ys[0], actions=ys[1], positions=ys[2])
-    pi_logs.append(a["pi_log"])
-    from pimax.engine import sharding
-    if sharding.is_writer():
+    if writer:
       np.savez_compressed(out / f"cohort_{i}.npz", **arrays)
-    bound = plan_mod.bound_bits(c.n_states)
     for j, run in enumerate(c.runs):
       pi, win = a["pi_log"][j], a["win_log"][j]
-      nulls = null[j].astype(np.float64).mean(0) if null.shape[-1] else np.full(1, np.nan)  # (shifts,), over robots
+      # (shifts,): the mean over robots of each shift's null
+      nulls, mm_nulls = (x[j].astype(np.float64).mean(0) if x.shape[-1] else np.full(1, np.nan) for x in (null, mm_null))
       row = dict(run=run.index, cohort=i, label=c.label, robots=run.robots, control=run.control, bins=run.bins,
                  seed=run.seed, **_row_values(exp, run),
                  status="failed" if failed[j] else "ok", failed_at=int(a["failed_at"][j]) if failed[j] else "",
                  intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed[j] else float("nan"),
-                 intrinsic_pi_bound=bound,
+                 intrinsic_pi_bound=c.bound,
                  recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
                  recorded_pi_null=float(np.mean(nulls)),
                  recorded_pi_null_sd=float(np.std(nulls, ddof=1)) if len(nulls) > 1 else float("nan"),
+                 recorded_pi_mm_null=float(np.mean(mm_nulls)),
+                 recorded_pi_mm_null_sd=float(np.std(mm_nulls, ddof=1)) if len(mm_nulls) > 1 else float("nan"),
                  coverage_entropy_final=float(a["cov_log"][j][-1]),
                  windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"))
-      if f"alpha_{i}" in seeded:  # combined-from-split: how far the policy moved, PI before
+      if i in seeded:  # combined-from-split: how far the policy moved, PI before
         row["l2_from_seed"] = float(np.mean(np.linalg.norm(
-            (a["learner"]["alpha"][j] - seeded[f"alpha_{i}"][j]).reshape(c.n_ctrl, -1), axis=1)))
-        row["intrinsic_pi_seed"] = float(np.mean(seeded[f"intrinsic_pi_{i}"][j]))
+            (a["learner"]["alpha"][j] - seeded[i]["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
+        row["intrinsic_pi_seed"] = float(np.mean(seeded[i]["intrinsic_pi"][j]))
       rows.append(row)
-  from pimax.engine import sharding
-  if sharding.is_writer():
+  if writer:
     keys = list(dict.fromkeys(k for r in rows for k in r))
     with open(out / "summary.csv", "w", newline="") as f:
       w = csv.DictWriter(f, fieldnames=keys)
       w.writeheader()
       w.writerows(sorted(rows, key=lambda r: r["run"]))
-    from pimax.report import figures
-    figures.intrinsic_pi(out / "intrinsic_pi.png", load(out, arrays=False), pi_logs)
   return rows
 
 
@@ -202,7 +248,7 @@ def write(out: pathlib.Path, plan: plan_mod.Plan, saved: list[dict], finals: lis
 @dataclasses.dataclass(frozen=True)
 class CohortResult:
   index: int
-  spec: plan_mod.CohortSpec
+  spec: CohortInfo
   rows: tuple  # summary rows of its runs
   path: pathlib.Path
 
@@ -230,6 +276,11 @@ class Results:
     return self.meta["layout"]
 
   @property
+  def simulator(self) -> str:
+    """The physics engine the runs stepped on ("mujoco" or "mjx"; "mjx" before it was a choice)."""
+    return self.meta["layout"].get("simulator", "mjx")
+
+  @property
   def parent(self) -> dict | None:
     return self.meta.get("parent")
 
@@ -243,6 +294,10 @@ class Results:
   def swept(self) -> dict:
     """The sweep axes by dotted key (physics.*, learning.*, sensor_noise)."""
     return self.exp.sweep_axes()
+
+  @property
+  def timing(self) -> dict | None:
+    return read_timing(self.dir)
 
   def cohort(self, robots: int, control: str, bins: int) -> CohortResult | None:
     for c in self.cohorts:
@@ -276,9 +331,8 @@ def load(d: pathlib.Path, arrays: bool = True) -> Results:
       rows = [{k: _typed(v) for k, v in r.items()} for r in csv.DictReader(f)]
   elif arrays:
     raise NotResults(f"{d}: no summary.csv (the run has not finished: `pimax resume {d}`)")
-  plan = plan_mod.make_plan(exp)
-  cohorts = tuple(CohortResult(i, c, tuple(r for r in rows if r["cohort"] == i), d / f"cohort_{i}.npz")
-                  for i, c in enumerate(plan.cohorts))
+  cohorts = tuple(CohortResult(c.index, c, tuple(r for r in rows if r["cohort"] == c.index), d / f"cohort_{c.index}.npz")
+                  for c in cohorts_of(exp, meta))
   return Results(dir=d, exp=exp, meta=meta, rows=tuple(rows), cohorts=cohorts)
 
 

@@ -97,7 +97,7 @@ def intrinsic_pi(state: LearnerState) -> jax.Array:
   return pi_of(state.p, state.delta, state.alpha)
 
 
-def update(state: LearnerState, s, a, s_next, eta, floor=1e-6) -> LearnerState:
+def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True) -> LearnerState:
   """Absorbs one transition (s, a, s') and takes one natural-gradient step.
 
   Args:
@@ -105,12 +105,16 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6) -> LearnerState:
     s, a, s_next: int scalars, the observed transition.
     eta: scalar array, the policy step size eta_k for k = state.n + 1.
     floor: lower clamp for alpha entries before each row is renormalised.
+    active: bool scalar; where False the controller absorbs nothing and the state is returned
+      unchanged (a frozen run). Applied to the one delta row the update touches, so a batch
+      of mostly active controllers costs no select over every delta entry.
 
   Returns:
     The updated LearnerState. The gradient uses the updated p and delta and
     the previous alpha (the method's typo fix, §1).
   """
   dtype = state.p.dtype
+  active = jnp.asarray(active)
   k = (state.n + 1).astype(dtype)
   m_int = state.n_sa[s, a] + 1
   m = m_int.astype(dtype)
@@ -119,8 +123,9 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6) -> LearnerState:
   # k/(k+1) x + e/(k+1) written as x + (e - x)/(k+1): the same number, with
   # less float32 rounding over 10^6 updates.
   p = state.p + (onehot - state.p) / (k + 1)
-  row = state.delta[s, a] + (onehot - state.delta[s, a]) / (m + 1)
-  delta = state.delta.at[s, a].set(row)
+  old_row = state.delta[s, a]
+  row = old_row + (onehot - old_row) / (m + 1)
+  delta = state.delta.at[s, a].set(jnp.where(active, row, old_row))
 
   alpha = state.alpha
   f = policy_gradient(p, delta, alpha)
@@ -129,11 +134,11 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6) -> LearnerState:
   alpha = clamp_rows(alpha, floor)
 
   return LearnerState(
-      p=p,
+      p=jnp.where(active, p, state.p),
       delta=delta,
-      alpha=alpha,
-      n=state.n + 1,
-      n_sa=state.n_sa.at[s, a].set(m_int),
+      alpha=jnp.where(active, alpha, state.alpha),
+      n=jnp.where(active, state.n + 1, state.n),
+      n_sa=state.n_sa.at[s, a].set(jnp.where(active, m_int, state.n_sa[s, a])),
   )
 
 

@@ -9,6 +9,7 @@ from mujoco import mjx
 
 from pimax.chain import model as chain, probe, step
 from pimax.chain.params import ChainParams
+from benchmarks.sanity import sanity
 
 P = ChainParams()
 
@@ -92,7 +93,7 @@ def test_driving_straight_does_not_slip_and_turning_in_place_works():
 @pytest.mark.parametrize("n_robots", [1, 3, 5])
 def test_random_actions_stay_sane(n_robots):
   """10^4 control steps of biased random commands (the chain travels and meets the walls)."""
-  s = probe.sanity(P, n_robots, seed=n_robots)
+  s = sanity(P, n_robots, seed=n_robots)
   assert s["finite"]
   # Soft MuJoCo limit (time constant 0.02 s): measured overshoot <= 0.04 rad under impacts.
   assert s["max_hinge"] <= 0.9 + 0.05, s

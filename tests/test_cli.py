@@ -1,19 +1,14 @@
 """The command line as a newcomer meets it: help, version, one-line errors, Ctrl-C, resume."""
 
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
 import pimax
-from tests.conftest import ROOT, assert_trees_equal, cli_run, npz
-
-DEFAULT = str(ROOT / "configs" / "default.toml")
+from tests.helpers import DEFAULT, ROOT, SIGINT, assert_same_results, cli_run, interrupt_after_checkpoint
 
 
 def _one_line_error(proc, text):
@@ -76,12 +71,22 @@ def test_a_bad_output_path_is_refused_in_one_line(case, tmp_path):
     (["resume", "nowhere"], "not a results directory"),
     (["analyze", "nowhere"], "not a results directory"),
     (["animate", "nowhere"], "not a results directory"),
-    (["run", DEFAULT, "--from", "nowhere"], "not a results directory"),
+    (["run", DEFAULT, "--from", "nowhere"], "nowhere: no such directory, not a results directory"),
     (["run", "configs/nope.toml"], "config file 'configs/nope.toml' does not exist"),
     (["run", DEFAULT, "--set", "seeds"], "expected dotted.key=value"),
 ])
-def test_missing_inputs_are_one_line_errors(args, text):
-  _one_line_error(cli_run(*args), text)
+def test_missing_inputs_are_one_line_errors(args, text, tmp_path):
+  """Run from an empty directory (configs named by absolute path), so nothing a user has
+  in results/ changes the answer."""
+  args = [str(ROOT / a) if a.startswith("configs/") and a != "configs/nope.toml" else a for a in args]
+  _one_line_error(cli_run(*args, cwd=tmp_path), text)
+
+
+def test_from_is_checked_before_the_output_directory(toy, tmp_path):
+  """A bad --from names --from even where the output directory is also unusable."""
+  _, out = toy
+  _one_line_error(cli_run("run", DEFAULT, "--from", tmp_path / "nowhere", "--out", out),
+                  "nowhere: no such directory, not a results directory")
 
 
 def test_report_on_an_empty_directory(tmp_path):
@@ -112,24 +117,15 @@ def test_an_old_results_directory_is_not_reinterpreted(toy, tmp_path):
 def test_ctrl_c_stops_cleanly_and_resume_is_bit_identical(long_toy, tmp_path):
   cfg, ref = long_toy
   out = tmp_path / "stopped"
-  proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(cfg), "--out", str(out), "--quiet"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-  deadline = time.time() + 300
-  while not (out / "checkpoints" / "400").is_dir():
-    assert proc.poll() is None, proc.communicate()
-    assert time.time() < deadline
-    time.sleep(0.05)
-  os.kill(proc.pid, signal.SIGINT)
-  stdout, stderr = proc.communicate(timeout=120)
-  assert proc.returncode == 130, stdout + stderr
+  rc, stdout, stderr = interrupt_after_checkpoint(cfg, out, SIGINT)
+  assert rc == 130, stdout + stderr
   line = stderr.strip()
   assert "Traceback" not in stderr and line.count("\n") == 0, stderr
   assert line.startswith("pimax: interrupted; step ") and f"is saved: `pimax resume {out}`" in line
   assert not (out / "summary.csv").exists()
   res = cli_run("resume", out, "--quiet")
   assert res.returncode == 0, res.stdout + res.stderr
-  assert (out / "summary.csv").read_text() == (ref / "summary.csv").read_text()
-  assert_trees_equal(npz(out / "cohort_1.npz"), npz(ref / "cohort_1.npz"))
+  assert_same_results(out, ref)
 
 
 @pytest.mark.slow

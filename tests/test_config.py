@@ -8,7 +8,7 @@ import pytest
 from pimax import config
 from pimax.engine import plan as plan_mod
 
-from tests.conftest import ROOT
+from tests.helpers import ROOT
 
 SHIPPED = sorted((ROOT / "configs").glob("*.toml")) + sorted((ROOT / "sweeps").glob("*.toml"))
 
@@ -17,10 +17,25 @@ def test_set_overrides_parse_toml_values():
   exp = config.load(ROOT / "configs" / "default.toml",
                     ["robots=[3]", 'control=["split", "combined"]', 'learning.schedule="floored"',
                      "learning.eta_min=0.01", "physics.servo_gain=[0.001, 0.002]"])
-  assert exp.robots == [3] and exp.control == ["split", "combined"]
+  assert exp.robots == (3,) and exp.control == ("split", "combined")
   assert exp.learning.schedule == "floored" and exp.learning.eta_min == 0.01
   assert exp.name == "default"
-  assert exp.physics_axes() == {"servo_gain": [0.001, 0.002]}
+  assert exp.physics_axes() == {"servo_gain": (0.001, 0.002)}
+  assert exp.to_dict()["physics"] == {"servo_gain": [0.001, 0.002]} and exp.to_dict()["robots"] == [3]
+
+
+def test_an_experiment_is_frozen_and_overrides_build_new_ones():
+  import dataclasses
+  exp = config.load(ROOT / "configs" / "default.toml")
+  with pytest.raises(dataclasses.FrozenInstanceError):
+    exp.steps = 5
+  with pytest.raises(dataclasses.FrozenInstanceError):
+    exp.init.parent = "x"
+  child = config.with_values(exp, dict(init=dict(parent="results/x@5"), steps=1000, chunk=500))
+  assert (child.init.parent, child.steps, child.metrics.log_every) == ("results/x@5", 1000, 500)
+  assert (exp.init.parent, exp.steps, exp.metrics.log_every) == ("", 30_000, 500)  # the original is untouched
+  with pytest.raises(config.ConfigError, match="steps=1001: must be a multiple of chunk=500"):
+    config.with_values(exp, dict(steps=1001))
 
 
 def test_runs_are_the_product_and_group_into_cohorts():
@@ -31,8 +46,8 @@ def test_runs_are_the_product_and_group_into_cohorts():
   assert len(plan.cohorts) == 8  # physics values and seeds share a cohort
   for c in plan.cohorts:
     assert c.size == 6 and len(c.points) == 3
-    assert {r.physics["torque_limit"] for r in c.runs} == {0.002, 0.003, 0.004}
-    assert all(r.physics["servo_gain"] == 0.002 for r in c.runs)
+    assert {dict(r.physics)["torque_limit"] for r in c.runs} == {0.002, 0.003, 0.004}
+    assert all(dict(r.physics)["servo_gain"] == 0.002 for r in c.runs)
   assert [r.index for r in plan.runs] == list(range(len(plan.runs)))
 
 
@@ -41,10 +56,12 @@ def test_learning_values_sweep_like_physics():
                               sensor_noise=[0.0, 0.05]))
   plan = plan_mod.make_plan(exp)
   assert len(plan.cohorts) == 1 and len(plan.runs) == 2 * 2 * 2 * 2
-  assert exp.sweep_axes() == {"learning.schedule": ["harmonic", "floored"], "learning.eta_min": [0.01, 0.1],
-                              "sensor_noise": [0.0, 0.05]}
+  assert exp.sweep_axes() == {"learning.schedule": ("harmonic", "floored"), "learning.eta_min": (0.01, 0.1),
+                              "sensor_noise": (0.0, 0.05)}
   first = plan.runs[0].learning
-  assert first == dict(schedule="harmonic", eta_min=0.01, eta0=0.1, k0=1000, floor=1e-6, sensor_noise=0.0)
+  assert first == config.LearningPoint(schedule="harmonic", eta_min=0.01, eta0=0.1, k0=1000, floor=1e-6,
+                                       sensor_noise=0.0)
+  assert plan.runs[2].values()["sensor_noise"] == 0.05 and plan.runs[4].values()["learning.eta_min"] == 0.1
   assert [r.seed for r in plan.runs[:2]] == [0, 1]  # seeds vary fastest
 
 
@@ -72,6 +89,22 @@ def test_padding_to_the_device_count():
 def test_impl_auto_is_warp_on_a_gpu_only():
   assert plan_mod.resolve_impl("auto", "gpu") == "warp" and plan_mod.resolve_impl("auto", "cpu") == "jax"
   assert plan_mod.resolve_impl("jax", "gpu") == "jax"
+
+
+def test_simulator_auto_is_mujoco_on_a_cpu_and_below_the_gpu_crossover():
+  grid = config.load(ROOT / "configs" / "paper.toml")  # 96 runs, 288 robots per control step
+  wide = config.load(ROOT / "sweeps" / "seeds.toml", ["robots=[5]", "seeds=1024"])  # 5120 robots
+  plan = lambda exp, backend: plan_mod.make_plan(exp, backend=backend)
+  assert plan(grid, "cpu").simulator == "mujoco" and plan(grid, "gpu").simulator == "mujoco"
+  assert plan(wide, "cpu").simulator == "mujoco" and plan(wide, "gpu").simulator == "mjx"
+  assert plan(wide, "gpu").impl == "warp" and plan(grid, "gpu").impl is None
+  assert "288 robots per control step, below the GPU crossover" in plan(grid, "gpu").simulator_why
+  # The mujoco simulator's learning runs on XLA's CPU backend, whatever the default backend.
+  assert plan(grid, "gpu").layout()["backend"] == "cpu" and plan(wide, "gpu").layout()["backend"] == "gpu"
+  forced = config.with_values(grid, dict(simulator="mjx"))
+  assert plan(forced, "cpu").simulator == "mjx" and plan(forced, "cpu").layout()["impl"] == "jax"
+  # An explicit MJX implementation asks for MJX.
+  assert plan(config.with_values(grid, dict(impl="warp")), "cpu").simulator == "mjx"
 
 
 def test_metrics_windows_are_derived_where_a_file_leaves_them():
@@ -116,6 +149,8 @@ BAD = [
      "metrics.coverage_window=750: must be a multiple of metrics.log_every=100"),
     (['impl="cuda"'], "impl='cuda': allowed are 'auto', 'jax', 'warp'"),
     (["fuse=true"], "fuse=True: must be of type str"),
+    (['simulator="bullet"'], "simulator='bullet': allowed are 'auto', 'mujoco', 'mjx'"),
+    (['simulator="mujoco"', 'impl="warp"'], "impl='warp' with simulator='mujoco': impl picks MJX's implementation"),
     (['fuse="all"'], "fuse='all': allowed are 'auto', 'none', 'length', 'world'"),
     (["keep_period=15000"], "keep_period=15000: must be a multiple of checkpoint_every=10000"),
     (["steps=ten"], "is not a TOML value"),
@@ -144,20 +179,29 @@ def test_loading_a_config_imports_neither_jax_nor_mujoco():
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.name}")
-def test_every_shipped_file_loads_expands_and_validates(path):
+def test_every_shipped_file_plans_the_product_its_text_asks_for(path):
+  """The run count and cohorts, counted from the file's own TOML (not through pimax.config)."""
+  import math
+  import tomllib
+  raw = tomllib.loads(path.read_text())
   exp = config.load(path)
   plan = plan_mod.make_plan(exp)
-  assert plan.runs and plan.cohorts and plan.groups
-  assert sum(c.size for c in plan.cohorts) == len(plan.runs)
-  assert exp.steps % exp.chunk == 0 and exp.chunk % exp.metrics.log_every == 0
-  # Every run of a cohort shares its static shape.
-  for c in plan.cohorts:
-    assert {r.cohort_key for r in c.runs} == {(c.robots, c.control, c.bins)}
+  axis = lambda v: len(v) if isinstance(v, list) else 1
+  seeds = raw.get("seeds", 4)
+  n_seeds = seeds if isinstance(seeds, int) else len(seeds)
+  per_run = [axis(v) for v in raw.get("learning", {}).values()] + [axis(raw.get("sensor_noise", 0.0))]
+  expected = (len(raw["robots"]) * len(raw.get("control", ["split"])) * len(raw.get("bins", [4])) * n_seeds
+              * math.prod(axis(v) for v in raw.get("physics", {}).values()) * math.prod(per_run))
+  assert len(plan.runs) == expected
+  assert [(c.robots, c.control, c.bins) for c in plan.cohorts] == [
+      (r, c, b) for r in raw["robots"] for c in raw.get("control", ["split"]) for b in raw.get("bins", [4])]
+  assert exp.name == raw.get("name", path.stem)
 
 
 def test_fuse_auto_is_one_world_on_a_gpu_and_a_batch_per_length_on_a_cpu():
   exp = config.from_dict(dict(robots=[1, 3], control=["split"]))
   assert exp.fuse == "auto"
+  exp = config.with_values(exp, dict(simulator="mjx"))
   assert [g.chains for g in plan_mod.make_plan(exp, backend="gpu").groups] == [(1, 3)]
   assert [g.chains for g in plan_mod.make_plan(exp, backend="cpu").groups] == [(1,), (3,)]
   assert plan_mod.make_plan(exp, backend="gpu").layout()["fuse"] == "world"

@@ -1,10 +1,8 @@
-"""The engine end to end at toy size: results, resume, refusals, branching, metrics, failures."""
+"""The engine end to end at toy size (MuJoCo C, the CPU default; MJX where named): results,
+resume, refusals, branching, metrics, failures."""
 
 import json
-import os
 import shutil
-import signal
-import time
 
 import jax
 import jax.numpy as jnp
@@ -12,8 +10,9 @@ import numpy as np
 import pytest
 
 from pimax import config, results
-from pimax.engine import api, checkpoint, program
-from tests.conftest import TOY, assert_trees_equal, cli, npz
+from pimax.chain import meta as chain_meta
+from pimax.engine import api, branch, checkpoint, program
+from tests.helpers import SIGKILL, TOY, assert_same_results, assert_trees_equal, cli_run, interrupt_after_checkpoint, npz
 
 
 def _ckpt(out, step):
@@ -36,9 +35,14 @@ def test_toy_run_writes_every_result(toy):
   assert set(meta["physics"][0]) >= {"timestep", "substeps", "integrator", "root", "wheel_lag", "slip"}
   assert set(meta["models"]) == {"1/0"} and len(meta["models"]["1/0"]["model"]) == 16
   assert meta["layout"]["worlds"] == [dict(chains=[1], cohorts=[["1-2/b3", "1-1/b3"]], batch=4)]
-  assert meta["layout"]["fuse"] == "length" and meta["layout"]["impl"] == "jax"  # auto, on a CPU
-  assert (out / "intrinsic_pi.png").stat().st_size > 10_000
+  assert meta["layout"]["fuse"] == "length" and meta["layout"]["simulator"] == "mujoco"  # auto, on a CPU
+  assert meta["layout"]["impl"] is None and meta["simulator"]["resolved"] == "mujoco"
+  assert [c["runs"] for c in meta["cohorts"]] == [[0, 1], [2, 3]] and meta["cohorts"][1]["n_states"] == 9
   assert res.control_dt == pytest.approx(0.1)
+  timing = json.loads((out / "timing.json").read_text())
+  seg = timing["segments"][-1]
+  assert (seg["kind"], seg["simulator"], seg["end_step"], seg["steps"]) == ("run", "mujoco", 400, 400)
+  assert seg["wall_s"] > 0 and seg["threads"] >= 1 and "model" in seg["machine"]["cpu"]
 
 
 def test_resume_continues_bit_exactly(toy, tmp_path):
@@ -80,10 +84,12 @@ def test_resume_refuses_another_config_layout_schema_or_model(toy, tmp_path):
     api.resume(edited("layout", lambda m: m["layout"].update(device_count=4)), quiet=True)
   with pytest.raises(results.NotResults, match="schema version 1"):
     api.resume(edited("schema", lambda m: m.pop("schema_version")), quiet=True)
-  with pytest.raises(results.NotResults, match="physics.timestep: 0.02 -> 0.01"):
+  with pytest.raises(chain_meta.ModelMismatch, match="physics.timestep: 0.02 -> 0.01"):
     api.resume(edited("physics", lambda m: m["physics"][0].update(timestep=0.02)), quiet=True)
-  with pytest.raises(results.NotResults, match="fingerprint of robots/point 1/0"):
+  with pytest.raises(chain_meta.ModelMismatch, match="fingerprint of robots/point 1/0"):
     api.resume(edited("model", lambda m: m["models"]["1/0"].update(model="0" * 16)), quiet=True)
+  with pytest.raises(api.ResumeError, match="it ran on the mjx simulator and would continue on mujoco"):
+    api.resume(edited("simulator", lambda m: m["layout"].update(simulator="mjx")), quiet=True)
 
 
 def test_chunks_compile_once(toy):
@@ -93,28 +99,23 @@ def test_chunks_compile_once(toy):
   state = engine.init()
   for _ in range(3):
     state, _ = engine.advance(state)
-  assert [f._cache_size() for f in engine.chunk] == [1]
+  assert [f._cache_size() for f in engine.programs] == [1]
 
 
 @pytest.mark.slow
 def test_resume_after_sigkill_is_bit_identical(long_toy, tmp_path):
+  """Killed after its checkpoint at step 400, resumed on another MuJoCo C thread count."""
   cfg, ref = long_toy
   out = tmp_path / "killed"
-  proc = cli("run", cfg, "--out", out, "--quiet")
-  deadline = time.time() + 300
-  while not (out / "checkpoints" / "400").is_dir():  # orbax renames a checkpoint when it is complete
-    assert proc.poll() is None, proc.stdout.read()
-    assert time.time() < deadline
-    time.sleep(0.05)
-  os.kill(proc.pid, signal.SIGKILL)
-  proc.wait()
-  assert not (out / "summary.csv").exists(), "killed too late: the run had finished"
-  res = cli("resume", out, "--quiet")
-  log = res.communicate(timeout=600)[0]
-  assert res.returncode == 0, log
-  assert (out / "summary.csv").read_text() == (ref / "summary.csv").read_text()
-  assert_trees_equal(npz(out / "cohort_0.npz"), npz(ref / "cohort_0.npz"))
+  rc, _, _ = interrupt_after_checkpoint(cfg, out, SIGKILL)
+  assert rc == -9 and not (out / "summary.csv").exists(), "killed too late: the run had finished"
+  res = cli_run("resume", out, "--quiet", "--threads", "1")
+  assert res.returncode == 0, res.stdout + res.stderr
+  assert_same_results(out, ref)
   assert_trees_equal(_ckpt(out, 2000), _ckpt(ref, 2000))
+  segments = json.loads((out / "timing.json").read_text())["segments"]
+  assert [s["kind"] for s in segments] == ["run", "resume"] and segments[1]["start_step"] == 400
+  assert segments[1]["threads"] == 1
 
 
 @pytest.mark.slow
@@ -150,8 +151,7 @@ def test_upscaling_branch_splits_each_cell_of_the_learned_policy(toy, tmp_path):
                            f'init.parent="{ref}"', 'name="up"'])
   plan = api.make_plan(exp)
   engine = program.build(plan)
-  from pimax.engine import branch
-  saved, parent = branch.seed(engine, tmp_path / "up")
+  saved, parent, _ = branch.seed(engine)
   alpha6 = np.asarray(saved[0]["learner"]["alpha"])
   alpha3 = npz(ref / "cohort_0.npz")["alpha"]
   for j in range(2):
@@ -212,35 +212,45 @@ def test_physics_axis_shares_one_cohort_and_metrics_equal_offline_numpy(streams_
   assert np.ptp(z["traj_head"][:, :, 0]) > 0.05  # the robots moved
 
 
-def _poison(state, group, world):
+def _poison(engine, state, group, world):
   """The state with one world's velocities set to NaN (an initial state that blows up)."""
-  d = state.worlds[group]
-  d = d.replace(qvel=d.qvel.at[world].set(jnp.nan))
-  return program.State(tuple(d if g == group else x for g, x in enumerate(state.worlds)), state.runs)
+  d = state.physics[group]
+  if engine.plan.simulator == "mjx":
+    d = d.replace(qvel=d.qvel.at[world].set(jnp.nan))
+  else:  # MuJoCo C rows: float64 values as uint32 word pairs; qvel follows time and qpos
+    rows = np.array(d).view(np.float64)
+    nq = engine.worlds[group].mj_model.nq
+    rows[world, 1 + nq:1 + nq + engine.worlds[group].mj_model.nv] = np.nan
+    d = jax.device_put(rows.view(np.uint32), d.sharding)
+  return program.State(tuple(d if g == group else x for g, x in enumerate(state.physics)), state.runs)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("fuse", ["length", "world"])
-def test_a_world_that_blows_up_freezes_its_runs_and_leaves_the_others(fuse):
+@pytest.mark.parametrize("simulator,fuse", [("mujoco", "length"), ("mujoco", "world"),
+                                            pytest.param("mjx", "length", marks=pytest.mark.slow),
+                                            pytest.param("mjx", "world", marks=pytest.mark.slow)])
+def test_a_world_that_blows_up_freezes_its_runs_and_leaves_the_others(simulator, fuse, tmp_path, monkeypatch):
   """World 1 is poisoned after the first chunk: every run stepped in it (one per chain of the
   world) fails at step 200, frozen at its state then; every other run is bit-identical to an
   unpoisoned run."""
-  exp = config.from_dict(dict(TOY, robots=[1, 2], control=["split"], fuse=fuse, steps=400))
+  monkeypatch.chdir(tmp_path)  # MuJoCo logs the blow-up to MUJOCO_LOG.TXT in the working directory
+  exp = config.from_dict(dict(TOY, robots=[1, 2], control=["split"], fuse=fuse, steps=400, simulator=simulator))
   engine = program.build(api.make_plan(exp))
   state, _ = engine.advance(engine.init())
   at_200 = program.host_saveable(engine, state)
   clean, _ = engine.advance(state)
-  bad, _ = engine.advance(_poison(engine.advance(engine.init())[0], 0, 1))
+  poisoned_state = _poison(engine, engine.advance(engine.init())[0], 0, 1)
+  poisoned = program.host_saveable(engine, poisoned_state)
+  bad, _ = engine.advance(poisoned_state)
   clean, bad = program.host_saveable(engine, clean), program.host_saveable(engine, bad)
   plan = engine.plan
-  in_world_1 = [(c, 1) for g in plan.groups[:1] for slot in g.slots for c in slot]
-  if fuse == "length":  # world 1 of group 0 is run 1 of cohort 0 (the 1-robot chains)
-    in_world_1 = [(0, 1)]
+  in_world_1 = [(c, 1) for c in plan.groups[0].cohorts]  # world 1 of group 0 holds run 1 of each of its cohorts
+  assert len(in_world_1) == (2 if fuse == "world" else 1)
   for c in range(len(plan.cohorts)):
     for j in range(plan.cohorts[c].size):
       if (c, j) in in_world_1:
         assert bad[c]["failed_at"][j] == 200
         np.testing.assert_array_equal(bad[c]["learner"]["alpha"][j], at_200[c]["learner"]["alpha"][j])
+        np.testing.assert_array_equal(bad[c]["physics"][j], poisoned[c]["physics"][j])  # frozen where it went bad
         assert np.isnan(bad[c]["pi_log"][j, 2:]).all() and np.isfinite(bad[c]["pi_log"][j, :2]).all()
       else:
         assert clean[c]["failed_at"][j] == -1 == bad[c]["failed_at"][j]

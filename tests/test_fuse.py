@@ -1,60 +1,90 @@
-"""The program layouts compute the same runs: a program per cohort ("none") and every chain
-length in one MJX world ("world"); the layout between them, a batch per chain length
-("length"), is what every other engine test on a CPU runs."""
+"""The program layouts compute the same runs.
+
+MJX: a program per cohort ("none") and every chain length in one MJX world ("world") agree to
+float32 rounding (a larger batch rounds differently, chains sharing a world share the
+solver's convergence test). MuJoCo C: every simulation is its own, so a program per cohort and
+one program for every cohort ("length") give bit-identical runs: a run's results do not depend
+on which other runs share its batch, physics or learning.
+"""
 
 import numpy as np
 import pytest
 
 from pimax import config
 from pimax.engine import api, program
-from tests.conftest import TOY
-
-pytestmark = pytest.mark.slow
+from tests.helpers import TOY, assert_trees_equal
 
 EXP = dict(TOY, robots=[1, 2], control=["split"], steps=200, checkpoint_every=200,
            metrics=dict(TOY["metrics"], streams=True))
 
 
+def _advance(**kw):
+  engine = program.build(api.make_plan(config.from_dict(dict(EXP, **kw))))
+  state, streams = engine.advance(engine.init())
+  return engine, program.host_saveable(engine, state), streams
+
+
+def test_on_mujoco_a_run_is_bitwise_the_same_alone_or_beside_others():
+  """One program per cohort against one program of every cohort (2 and 4 controllers per run,
+  flat learner batches of 2 runs or of 4), and a cohort of 4 runs against the same 2 runs
+  within it: bit-identical arrays and streams."""
+  _, alone, s_alone = _advance(fuse="none")
+  engine, together, s_together = _advance(fuse="length")
+  assert len(engine.plan.programs) == 1 and [g.chains for g in engine.plan.groups] == [(1,), (2,)]
+  assert_trees_equal(alone, together)
+  assert_trees_equal(s_alone, s_together)
+  _, wide, _ = _advance(fuse="length", seeds=[0, 1, 7, 9])
+  for a, b in zip(together, wide):
+    assert_trees_equal(a, {k: (v[:2] if k != "learner" else {kk: vv[:2] for kk, vv in v.items()}) for k, v in b.items()})
+
+
+def test_on_mujoco_one_world_of_several_chains_is_honoured():
+  """fuse = "world" puts chains of 1 and 2 robots in one MuJoCo world: no contacts between
+  them, so each moves as alone up to the shared solver's rounding."""
+  engine, world, _ = _advance(fuse="world")
+  assert engine.plan.layout()["worlds"] == [dict(chains=[1, 2], cohorts=[["1-2/b3"], ["2-4/b3"]], batch=2)]
+  _, length, _ = _advance(fuse="length")
+  for a, b in zip(world, length):
+    np.testing.assert_array_equal(a["s"], b["s"])  # the discrete path is the same
+    np.testing.assert_allclose(np.ascontiguousarray(a["physics"]).view(np.float64),
+                               np.ascontiguousarray(b["physics"]).view(np.float64), atol=1e-6)
+
+
 @pytest.fixture(scope="module")
-def by_fuse():
-  out = {}
-  for fuse in ("none", "world"):
-    engine = program.build(api.make_plan(config.from_dict(dict(EXP, fuse=fuse))))
-    state, streams = engine.advance(engine.init())
-    out[fuse] = engine, program.host_saveable(engine, state), streams
-  return out
+def mjx_by_fuse():
+  return {fuse: _advance(fuse=fuse, simulator="mjx") for fuse in ("none", "world")}
 
 
-def test_layouts_record_which_program_ran(by_fuse):
-  worlds = {f: e.plan.layout()["worlds"] for f, (e, _, _) in by_fuse.items()}
+@pytest.mark.slow
+def test_mjx_layouts_record_which_program_ran(mjx_by_fuse):
+  worlds = {f: e.plan.layout()["worlds"] for f, (e, _, _) in mjx_by_fuse.items()}
   assert [w["chains"] for w in worlds["none"]] == [[1], [2]]
   assert worlds["world"] == [dict(chains=[1, 2], cohorts=[["1-2/b3"], ["2-4/b3"]], batch=2)]
-  assert [len(e.plan.programs) for e, _, _ in by_fuse.values()] == [2, 1]
+  assert [len(e.plan.programs) for e, _, _ in mjx_by_fuse.values()] == [2, 1]
 
 
-def test_every_layout_computes_the_same_runs(by_fuse):
-  """A larger MJX batch rounds differently from a smaller one (float32), and chains sharing a
-  world share the solver's convergence test; after 200 control steps the physics agree to
-  1e-3 and the discrete path (states, actions, counts) is the same; a 30-bin record sample on
-  a bin edge may fall in the neighbouring bin."""
-  _, ref, ref_streams = by_fuse["none"]
-  for fuse in ("world",):
-    _, got, streams = by_fuse[fuse]
-    for c, (a, b) in enumerate(zip(ref, got)):
-      np.testing.assert_allclose(a["physics"], b["physics"], rtol=1e-3, atol=1e-3, err_msg=f"{fuse} {c}")
-      for k in ("s", "cov_counts", "failed_at"):
-        np.testing.assert_array_equal(a[k], b[k], err_msg=f"{fuse} {c} {k}")
-      off = np.abs(a["record"].astype(int) - b["record"].astype(int))
-      assert off.max() <= 1 and (off > 0).mean() < 0.01, (fuse, c)
-      np.testing.assert_allclose(a["pi_log"], b["pi_log"], atol=1e-5)
-      np.testing.assert_allclose(a["learner"]["alpha"], b["learner"]["alpha"], atol=1e-6)
-      np.testing.assert_array_equal(ref_streams[c][1], streams[c][1])  # actions
-      np.testing.assert_allclose(ref_streams[c][2], streams[c][2], atol=1e-3)  # robot positions
+@pytest.mark.slow
+def test_mjx_one_world_computes_the_runs_of_a_program_per_cohort(mjx_by_fuse):
+  """After 200 control steps the physics agree to 1e-3 and the discrete path (states, actions,
+  counts) is the same; a 30-bin record sample on a bin edge may fall in the neighbouring bin."""
+  _, ref, ref_streams = mjx_by_fuse["none"]
+  _, got, streams = mjx_by_fuse["world"]
+  for c, (a, b) in enumerate(zip(ref, got)):
+    np.testing.assert_allclose(a["physics"], b["physics"], rtol=1e-3, atol=1e-3, err_msg=str(c))
+    for k in ("s", "cov_counts", "failed_at"):
+      np.testing.assert_array_equal(a[k], b[k], err_msg=f"{c} {k}")
+    off = np.abs(a["record"].astype(int) - b["record"].astype(int))
+    assert off.max() <= 1 and (off > 0).mean() < 0.01, c
+    np.testing.assert_allclose(a["pi_log"], b["pi_log"], atol=1e-5)
+    np.testing.assert_allclose(a["learner"]["alpha"], b["learner"]["alpha"], atol=1e-6)
+    np.testing.assert_array_equal(ref_streams[c][1], streams[c][1])  # actions
+    np.testing.assert_allclose(ref_streams[c][2], streams[c][2], atol=1e-3)  # robot positions
   assert np.ptp(ref_streams[0][2][..., 0]) > 0.01  # the robots moved
 
 
-def test_one_layout_is_bitwise_its_own_rerun(by_fuse):
-  engine, first, _ = by_fuse["world"]
+@pytest.mark.slow
+def test_mjx_one_layout_is_bitwise_its_own_rerun(mjx_by_fuse):
+  engine, first, _ = mjx_by_fuse["world"]
   state, _ = engine.advance(engine.init())
   again = program.host_saveable(engine, state)
   for a, b in zip(first, again):

@@ -68,13 +68,16 @@ def test_recorded_pi_null_is_the_bias_of_an_unstructured_stream():
   shifts = M.null_shifts(jax.random.key(0), 20, n - 1)
   assert shifts.shape == (20,) and int(shifts.min()) >= (n - 1) // 10 and int(shifts.max()) < n - 1 - (n - 1) // 10
   plug, _ = M.transfer_pi(jnp.asarray(x), size)
-  null = np.asarray(M.transfer_pi_null(jnp.asarray(x), size, shifts))
+  null, null_mm = (np.asarray(v) for v in M.transfer_pi_null(jnp.asarray(x), size, shifts))
   assert float(plug) > 2.0
   bias = (size - 1) ** 2 / (2 * n * math.log(2))
   assert bias < null.mean() < 0.1 * float(plug)
   a, b = x[:-1], np.roll(x[1:], int(shifts[3]))  # the same estimator, by hand, for one shift
   h = lambda c: _entropy(np.bincount(c))
   assert null[3] == pytest.approx(h(a) + h(b) - h(a * size + b), abs=2e-4)
+  k = lambda c: len(np.unique(c))
+  mm = (k(a) - 1 + k(b) - 1 - (k(a * size + b) - 1)) / (2 * len(a) * math.log(2))  # Miller–Madow, same pairs
+  assert null_mm[3] == pytest.approx(null[3] + mm, abs=2e-4) and np.all(null_mm < null)  # MM removes part of the bias
   iid = rng.integers(0, size, n)
   assert float(M.transfer_pi(jnp.asarray(iid), size)[0]) == pytest.approx(bias, rel=0.3)
 
@@ -87,5 +90,12 @@ def test_recorded_pi_of_a_stream_of_wheel_pairs():
     joint = stream[:, 2 * r].astype(int) + 30 * stream[:, 2 * r + 1].astype(int)
     want = _transfer(joint, 900)
     assert float(plug[r]) == pytest.approx(want[0], abs=2e-4) and float(mm[r]) == pytest.approx(want[1], abs=2e-4)
-  null = M.recorded_pi_null(jnp.asarray(stream), 30, jnp.array([500, 1500]))
-  assert null.shape == (2, 2)
+  null, null_mm = (np.asarray(v) for v in M.recorded_pi_null(jnp.asarray(stream), 30, jnp.array([500, 1500])))
+  assert null.shape == null_mm.shape == (2, 2)
+  h = lambda c: _entropy(np.bincount(c))
+  for r in range(2):
+    joint = stream[:, 2 * r].astype(int) + 30 * stream[:, 2 * r + 1].astype(int)
+    a, b = joint[:-1], joint[1:]
+    for k, tau in enumerate((500, 1500)):  # the second stream shifted circularly, the marginals kept
+      shifted = np.roll(b, tau)
+      assert null[r, k] == pytest.approx(h(a) + h(shifted) - h(a * 900 + shifted), abs=2e-4)

@@ -1,16 +1,135 @@
-"""analyze, report, animate and the incremental (combined-from-split) initialisation on the toy."""
+"""The report: its findings on synthetic results whose answer is known (held and not held), its
+figures by what they plot, and analyze, report, animate and the incremental
+(combined-from-split) initialisation on the toy."""
 
 import json
+import math
 
 import numpy as np
 import pytest
 
 from pimax import config, results
 from pimax.engine import api
-from pimax.report import animate, report
-from tests.conftest import TOY, npz
+from pimax.report import animate, figures, report
+from tests.helpers import TOY, npz
 
-pytestmark = pytest.mark.slow
+LOGS = 4
+
+
+def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0, torque=None, frozen=False):
+  """A results directory written through `results.write` from made-up arrays: 1-2, 1-1, 3-6,
+  3-3 with 8 seeds; intrinsic PI that rises (or falls), 1-2 ending at ``single_pi`` bits,
+  windowed coverage ``split_cov`` (split) and ``combined_cov`` (combined) plus noise; with
+  ``torque`` a physics sweep of those torque limits, where only the first point rises."""
+  data = dict(name="syn", robots=[1, 3], control=["split", "combined"], seeds=8, steps=400, chunk=100,
+              checkpoint_every=400, metrics=dict(log_every=100, coverage_window=100, record_window=400,
+                                                 traj_head=10, traj_tail=10, null_shifts=3),
+              learning=dict(frozen=frozen))
+  if torque:
+    data["physics"] = dict(torque_limit=torque)
+  exp = config.from_dict(data)
+  meta = dict(schema_version=config.SCHEMA_VERSION, experiment=exp.to_dict(),
+              layout=dict(simulator="mujoco", backend="cpu", device_count=1),
+              physics=[dict(timestep=0.01, substeps=10, arena_side=8.0, wheel_lag=0.5 + 0.1 * i)
+                       for i in range(len(exp.physics_points()))], software=dict(device="cpu"))
+  results.write_config(d, meta)
+  cohorts = results.cohorts_of(exp, meta)
+  rng = np.random.default_rng(0)
+  saved, finals = [], []
+  for c in cohorts:
+    n, C, S = c.size, c.n_ctrl, c.n_states
+    end = single_pi if (c.robots, c.control) == (1, "split") else 0.6 * c.bound
+    first = 0.1 * np.ones(n)
+    last = end + 0.01 * rng.standard_normal(n)
+    if not rise:
+      first, last = last, first
+    if torque:  # only the first torque limit's runs learn
+      late = np.array([dict(r.physics)["torque_limit"] != torque[0] for r in c.runs])
+      last = np.where(late, first - 0.01, last)
+    pi = np.linspace(first, last, LOGS).T[:, :, None].repeat(C, -1).astype(np.float32)
+    cov = (split_cov if c.control == "split" else combined_cov) + 0.05 * rng.standard_normal((n, LOGS))
+    saved.append(dict(pi_log=pi, cov_log=np.full((n, LOGS), 5.0, np.float32), win_log=cov.astype(np.float32),
+                      traj_head=rng.uniform(-1, 1, (n, 10, 2)).astype(np.float32),
+                      traj_tail=rng.uniform(-2, 2, (n, 10, 2)).astype(np.float32),
+                      cov_counts=np.ones((n, 400), np.int32), failed_at=np.full(n, -1, np.int32),
+                      learner=dict(alpha=np.full((n, C, S, S), 1.0 / S, np.float32), p=np.full((n, C, S), 1.0 / S),
+                                   delta=np.full((n, C, S, S, S), 1.0 / S), n=np.full((n, C), 400),
+                                   n_sa=np.zeros((n, C, S, S), np.int32))))
+    rec = 3.0 + 0.1 * rng.standard_normal((n, c.robots))
+    finals.append((rec, rec + 0.01, np.full((n, c.robots, 3), 0.05), np.full((n, c.robots, 3), 0.01)))
+  results.write(d, exp, cohorts, saved, finals, [None] * len(cohorts))
+  return results.load(d)
+
+
+def _held(found):
+  return {f["finding"]: f["held"] for f in found}
+
+
+def test_findings_hold_where_the_made_up_data_say_so(tmp_path):
+  held = _held(report.findings(_synthetic(tmp_path / "a")))
+  assert held == {
+      "1: the rule raises the intrinsic PI in every configuration": True,
+      "2: the single robot with split control (1-2) gets close to its bound log2 4": True,
+      "3: 1-2 explores more than 1-1 (windowed coverage entropy)": True,
+      "3: 3-6 explores more than 3-3 (windowed coverage entropy)": True,
+      "3: 3-6 explores more than 1-2 (windowed coverage entropy)": False,  # the same coverage by construction
+  }
+
+
+def test_findings_do_not_hold_where_the_made_up_data_say_not(tmp_path):
+  found = report.findings(_synthetic(tmp_path / "b", rise=False, single_pi=1.2, split_cov=2.0, combined_cov=3.0))
+  held = _held(found)
+  assert not any(held.values()), held
+  two = next(f for f in found if f["finding"].startswith("2:"))
+  assert two["statistic"] == pytest.approx(0.1 / 2, abs=0.01)  # falling: 1-2 ends where the others start, 0.1 bits
+  assert two["ci"][1] < 0.9
+
+
+def test_a_physics_sweep_is_reported_per_point_and_an_analysis_run_for_exploration_only(tmp_path):
+  res = _synthetic(tmp_path / "c", torque=[0.002, 0.004])
+  found = report.findings(res)
+  one = {f["finding"]: f["held"] for f in found if f["finding"].startswith("1:")}
+  assert one == {"1: the rule raises the intrinsic PI in every configuration (torque_limit=0.002)": True,
+                 "1: the rule raises the intrinsic PI in every configuration (torque_limit=0.004)": False}
+  labels = [line.split("|")[1].strip() for line in report.table(res).splitlines()[2:]]
+  assert labels[:2] == ["1-2, torque_limit=0.002", "1-2, torque_limit=0.004"] and len(labels) == 8
+  frozen = report.findings(_synthetic(tmp_path / "d", frozen=True))
+  assert {f["finding"][:2] for f in frozen} == {"3:"}
+
+
+def test_figures_plot_the_data_they_are_given(tmp_path, monkeypatch):
+  res = _synthetic(tmp_path / "e")
+  drawn = []
+  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  pi = [c.arrays()["intrinsic_pi"] for c in res.cohorts]
+  figures.intrinsic_pi(tmp_path / "x.png", [c.spec for c in res.cohorts], pi, 100, 0.1, 400)
+  ax = drawn[-1].axes[0]
+  median = next(line for line in ax.get_lines() if line.get_label().startswith("mean over controllers"))
+  np.testing.assert_allclose(median.get_ydata(), np.nanmedian(pi[0].mean(-1), 0), rtol=1e-6)
+  np.testing.assert_allclose(median.get_xdata(), np.arange(1, LOGS + 1) * 100 * 0.1 / 60)  # minutes
+  assert ax.get_ylim()[1] == pytest.approx(math.log2(4) * 1.08)
+  figures.recorded_pi(tmp_path / "y.png", res)
+  from matplotlib.container import BarContainer
+  bars = [b for b in drawn[-1].axes[0].containers if isinstance(b, BarContainer)]
+  heights = {b.get_label(): [r.get_height() for r in b] for b in bars}
+  assert heights["plug-in"] == pytest.approx([np.mean(results.finite(c.rows, "recorded_pi")) for c in res.cohorts])
+  assert heights["Miller–Madow null"] == pytest.approx([0.01] * 4) and heights["plug-in null (pairing broken)"] == \
+      pytest.approx([0.05] * 4)
+
+
+def test_report_writes_the_table_findings_and_figures(tmp_path):
+  res = _synthetic(tmp_path / "f")
+  made = report.report(res.dir)
+  assert {"intrinsic_pi.png", "trajectories.png", "policies.png", "recorded_pi.png"} <= set(made["figures"])
+  md = (res.dir / "report.md").read_text()
+  row = next(line for line in md.splitlines() if line.startswith("| 1-2 |")).split("|")
+  assert row[2].strip() == "8" and row[3].strip().startswith("1.95")  # seeds, final intrinsic PI
+  assert row[6].strip().startswith("3.0") and row[7].strip() == "0.050 ± 0.000"  # plug-in and its null
+  found = json.loads((res.dir / "findings.json").read_text())
+  assert found == made["findings"] and all(isinstance(f["held"], bool) for f in found)
+
+
+# ------------------------------------------------------------------ on the toy (the engine's output)
 
 
 @pytest.fixture(scope="module")
@@ -28,14 +147,17 @@ def studied(toy, tmp_path_factory):
 def test_incremental_init_is_the_product_policy_at_step_0(studied):
   out, inc = studied
   split_alpha = npz(out / "cohort_0.npz")["alpha"]  # cohort 0 is 1-2/b3 (split)
-  seeded = npz(inc / "seed.npz")["alpha_0"]  # (runs, 1, 9, 9)
+  seeded = results.read_seed(inc)[0]["alpha"]  # (runs, 1, 9, 9)
   for j in range(2):
     left, right = split_alpha[j, 0], split_alpha[j, 1]
     want = np.einsum("lm,rn->rlnm", left, right).reshape(9, 9)  # s = s_l + 3 s_r, a likewise
     np.testing.assert_allclose(seeded[j, 0], want, rtol=1e-6)
     np.testing.assert_allclose(seeded[j, 0][1 + 3 * 2, 2 + 3 * 0], left[1, 2] * right[2, 0], rtol=1e-6)
   rows = results.load(inc).rows
-  assert all(r["l2_from_seed"] > 0 for r in rows)
+  final = npz(inc / "cohort_0.npz")["alpha"]
+  for j, r in enumerate(rows):
+    assert r["l2_from_seed"] == pytest.approx(np.linalg.norm(final[j, 0] - seeded[j, 0]), rel=1e-5) and \
+        r["l2_from_seed"] > 0
   meta = json.loads((inc / "config.json").read_text())
   assert meta["experiment"]["init"]["combine_split"] is True and meta["parent"]["step"] == 400
 
@@ -46,34 +168,35 @@ def test_analysis_freezes_the_policies_and_records_every_robot(studied):
   assert z["sensors"].shape == (2, 200, 2) and z["actions"].shape == (2, 200, 2)
   assert z["positions"].shape == (2, 200, 1, 2)
   np.testing.assert_array_equal(z["alpha"], npz(out / "cohort_0.npz")["alpha"])  # frozen
+  assert np.abs(z["sensors"]).max() <= 1 and np.ptp(z["positions"][0, :, 0, 0]) > 0.01  # it drove
 
 
-def test_report_makes_every_figure_and_finds_for_3_bins(studied):
+def test_report_of_the_toy_finds_for_3_bins_and_draws_transients(studied):
   out, inc = studied
   made = report.report(out, inc)
-  expected = {"intrinsic_pi.png", "trajectories.png", "coverage_entropy.png", "windowed_coverage.png",
-              "policies.png", "transients.png", "recorded_pi.png"}
-  assert expected <= set(made["figures"])
-  for name in expected:
-    assert (out / "figures" / name).stat().st_size > 5_000, name
-  found = json.loads((out / "findings.json").read_text())
-  names = [f["finding"][:2] for f in found]
+  assert {"transients.png", "recorded_pi.png"} <= set(made["figures"])
+  names = [f["finding"][:2] for f in made["findings"]]
   # The toy has 3 bins: its configurations are found by (robots, control, bins), not by label.
   assert names[0] == "1:" and "2:" in names and "3:" in names and "4a" in names and "4b" in names
-  two = next(f for f in found if f["finding"].startswith("2:"))
-  assert "log2 3" in two["finding"] and len(two["ci"]) == 2 and 0 <= two["p_value"] <= 1
-  for f in found:
-    assert set(f) >= {"finding", "held", "statistic", "p_value", "ci", "summary"} and isinstance(f["held"], bool)
+  two = next(f for f in made["findings"] if f["finding"].startswith("2:"))
+  rows = results.load(out).rows
+  frac = np.mean([r["intrinsic_pi_final"] for r in rows if r["label"] == "1-2/b3"]) / math.log2(3)
+  assert "log2 3" in two["finding"] and two["statistic"] == pytest.approx(frac)
   md = (out / "report.md").read_text()
-  assert "| 1-2/b3 | 2 |" in md and "| 1-1/b3 | 2 |" in md and "![transients.png](figures/transients.png)" in md
-  assert "null" in md and "p 0 " not in md
+  assert "| 1-2/b3 | 2 |" in md and "![transients.png](figures/transients.png)" in md
 
 
-def test_animation_of_the_learned_chains(studied, tmp_path):
+def test_animation_and_still_of_the_learned_chains(studied, tmp_path):
   out, _ = studied
   gif = animate.animate(out, tmp_path / "chains.gif", seconds=5.0, frames=10)
   data = gif.read_bytes()
   assert data[:6] in (b"GIF89a", b"GIF87a") and len(data) > 10_000
+  png = animate.animate(out, tmp_path / "still.png", still=3.0)
+  assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+  with pytest.raises(ValueError, match=r"--still 99.0: allowed are 0 <= T < 20 s"):
+    animate.animate(out, tmp_path / "x.png", still=99.0)
+  with pytest.raises(ValueError, match=r"^--seconds -1.0: must be > 0$"):
+    animate.animate(out, tmp_path / "x.gif", seconds=-1.0)
 
 
 def test_slim_keeps_what_the_figures_and_the_animation_need(studied, tmp_path):
@@ -90,6 +213,7 @@ def test_slim_keeps_what_the_figures_and_the_animation_need(studied, tmp_path):
   assert animate.animate(copy, tmp_path / "a.gif", seconds=4.0, frames=5).stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_sweep_report_plots_against_the_swept_values_and_the_wheel_lag(tmp_path):
   exp = dict(TOY, name="sweep", control=["split"], physics={"torque_limit": [0.0015, 0.004]})
   api.run(config.from_dict(exp), tmp_path / "sweep", quiet=True)

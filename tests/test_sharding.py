@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT, npz as _npz
+from tests.helpers import ROOT, npz as _npz
 
 pytestmark = pytest.mark.slow
 

@@ -7,10 +7,10 @@ import pytest
 from mujoco import mjx
 
 from pimax import config
-from pimax.chain import model as chain, probe, step
+from pimax.chain import model as chain, mjx_warp, probe, step
 from pimax.chain.params import ChainParams
 from pimax.engine import api, program
-from tests.conftest import TOY, assert_trees_equal
+from tests.helpers import TOY, assert_trees_equal
 
 pytest.importorskip("warp", reason="warp-lang is in the test extra; CI installs it")
 pytestmark = pytest.mark.slow
@@ -74,3 +74,34 @@ def test_warp_sweeps_physics_inside_one_cohort():
   np.testing.assert_allclose(a["physics"][2:], b["physics"], atol=1e-5)
   np.testing.assert_array_equal(a["s"][2:], b["s"])
   assert not np.allclose(a["physics"][:2], b["physics"], atol=1e-3)  # the other gain moved otherwise
+
+
+def test_a_control_step_in_one_warp_call_is_bitwise_ten_calls():
+  """`mjx_warp.multistep`: the substeps of a control step in one FFI call compute bit for bit
+  what one call per substep computes."""
+  n, batch = 2, 2
+  m = chain.build(n)
+  mm = step.put_model(m, "warp")
+  acts = jnp.asarray(np.random.default_rng(3).uniform(-1, 1, (5, batch, 2 * n)), jnp.float32)
+  out = {}
+  for one_call in (True, False):
+    f = jax.jit(jax.vmap(step.make_step(m, n, P, one_call=one_call), in_axes=(None, 0, 0)))
+    d = jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, batch)))(jnp.arange(batch))
+    for a in acts:
+      d, sens, _ = f(mm, d, a)
+    out[one_call] = (np.asarray(d.qpos), np.asarray(d.qvel), np.asarray(sens))
+  for a, b in zip(out[True], out[False]):
+    np.testing.assert_array_equal(a, b)
+  assert np.ptp(out[True][0][:, 0]) > 0  # the worlds moved apart
+
+
+def test_warp_atomics_mode_is_per_process_and_a_second_mode_is_refused():
+  """Warp's deterministic mode belongs to the process: the engine sets it once from the config,
+  and a program asking for the other mode in the same process is refused, not silently run in
+  the first one's."""
+  engine = program.build(api.make_plan(config.from_dict(WARP)))  # warp_deterministic = false
+  assert engine.plan.impl == "warp" and engine.plan.simulator == "mjx"
+  with pytest.raises(ValueError, match="warp_deterministic=true: this process already runs MJX-Warp with "
+                                       "warp_deterministic=false"):
+    program.build(api.make_plan(config.from_dict(dict(WARP, warp_deterministic=True))))
+  mjx_warp.configure(False)  # the same mode again is fine

@@ -51,7 +51,6 @@ class ChainParams:
     return self.body_diameter + self.link_gap
 
 
-FIELDS = tuple(f.name for f in dataclasses.fields(ChainParams))
 # Static fields change the compiled program (or, for arena_side, the coverage grid), not just
 # numbers in it: one value per experiment, never a sweep axis.
 STATIC = ("substeps", "iterations", "ls_iterations", "tolerance", "solver", "integrator", "arena_side", "root")

@@ -6,8 +6,8 @@ calls of `mjx.step`, written for one world, to be vmapped by the caller (over wo
 model fields for physics sweeps). A world holds one chain or several (`model.mjcf`); their
 actions, sensors and positions are concatenated in chain order.
 
-Also here: the MJX model and data for either implementation (jax, warp), MJX-Warp's contact
-slots, and the map between a world's integration state and each chain's own, so that a
+Also here: the MJX model and data for either implementation (jax, warp; every Warp setting is
+`pimax.chain.mjx_warp`'s), MJX-Warp's contact slots, and the map between a world's integration state and each chain's own, so that a
 checkpoint holds one state per run whatever world the run was stepped in.
 """
 
@@ -21,52 +21,17 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from pimax.chain import model as chain_model
+from pimax.chain import model as chain_model, mjx_warp
 from pimax.chain.params import ChainParams
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
-def warp_deterministic(on: bool = True) -> None:
-  """Warp's run-to-run deterministic atomics for every MuJoCo Warp kernel module (this
-  process): its float sums and contact-slot counters otherwise depend on thread timing on a
-  GPU, and runs of one config differ bit for bit. Warp sorts the atomic records instead."""
-  import warp
-  mode = warp.DeterministicMode.RUN_TO_RUN if on else warp.DeterministicMode.NOT_GUARANTEED
-  warp.config.deterministic = mode  # modules created from now on
-  from warp._src import context
-  for name, module in list(context.user_modules.items()):  # and those created already
-    if "mujoco_warp" in name and module.options.get("deterministic") != mode:
-      module.options["deterministic"] = mode
-      module.mark_modified()
-
-
-def put_model(model: mujoco.MjModel, impl: str = "jax", deterministic: bool = False):
-  """The MJX model of a compiled world, on this process's first device (multi-host safe).
-
-  For warp, the solver's "iteration limit reached" print is switched off (a fixed, small
-  iteration count is a choice here, as in the jax implementation, which never prints);
-  overflows of contact and constraint slots still print, and `overflowed` flags them. With
-  ``deterministic``, Warp's atomics are run-to-run deterministic (bitwise on a GPU, measured
-  about 9x slower per control step on an H100: benchmarks/NOTES.md).
-  """
-  if impl == "warp":
-    import warp
-    warp.config.quiet = True  # no start-up banner, no line per kernel module loaded
-    if hasattr(warp, "LOG_WARNING"):
-      warp.config.log_level = warp.LOG_WARNING
+def put_model(model: mujoco.MjModel, impl: str = "jax"):
+  """The MJX model of a compiled world, on this process's first device (multi-host safe); for
+  warp with the solver's iteration-limit print off (`mjx_warp.quiet_iteration_limit`)."""
   mx = mjx.put_model(model, device=jax.local_devices()[0], impl=impl)
-  if impl == "warp":
-    warp_deterministic(deterministic)
-    ot = _overflow_type()
-    quiet = int(ot.ALL) & ~int(ot.ITERATIONS | ot.LS_ITERATIONS)
-    mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))
-  return mx
-
-
-def _overflow_type():
-  from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
-  return OverflowType
+  return mjx_warp.quiet_iteration_limit(mx) if impl == "warp" else mx
 
 
 def warp_sizes(n_robots: int, batch: int) -> dict:
@@ -98,7 +63,7 @@ def overflowed(data) -> jax.Array:
   impl = data._impl
   if not hasattr(impl, "naconmax"):
     return jnp.bool_(False)
-  ot = _overflow_type()
+  ot = mjx_warp.overflow_type()
   slots = int(ot.NEFC | ot.NJMAX_NNZ | ot.BROADPHASE | ot.NARROWPHASE | ot.CCD)
   return (impl.nacon[0] > impl.naconmax) | jnp.any(impl.nefc > impl.njmax) | jnp.any(
       (impl.overflow & slots) != 0)
@@ -108,9 +73,9 @@ def chain_indices(model: mujoco.MjModel, chains: Sequence[int]) -> list[chain_mo
   return [chain_model.indices(model, n, k, len(chains)) for k, n in enumerate(chains)]
 
 
-def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainParams, warp_graph: bool = True):
-  """Builds the one-world control step. With MJX-Warp and ``warp_graph``, a control step's
-  substeps run in one FFI call (`warp_multistep`) instead of one call each.
+def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainParams, one_call: bool = True):
+  """Builds the one-world control step. With MJX-Warp, a control step's substeps run in one
+  FFI call (`mjx_warp.multistep`; ``one_call=False``, one call each, is for benchmarks).
 
   Returns:
     ``step(mjx_model, data, actions)`` where ``actions`` is (2 R,) in [-1, 1] (R robots in
@@ -127,13 +92,14 @@ def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainP
   if not np.array_equal(actuators, np.arange(model.nu)):
     raise ValueError("make_step: actuators must be in chain and robot order (left, right)")
   substeps = params.substeps
+  multistep = mjx_warp.multistep(substeps) if one_call else None
 
   def step(mjx_model, data, actions):
     # v_max from the model (the actuators' ctrlrange), so a v_max sweep batches like any field.
     v_max = mjx_model.actuator_ctrlrange[0, 1]
     data = data.replace(ctrl=jnp.clip(actions, -1.0, 1.0) * v_max)
-    if warp_graph and mjx_model.impl == mjx.Impl.WARP:
-      data = warp_multistep(substeps)(mjx_model, data)
+    if multistep is not None and mjx_model.impl == mjx.Impl.WARP:
+      data = multistep(mjx_model, data)
     else:
       data, _ = jax.lax.scan(lambda d, _: (mjx.step(mjx_model, d), None), data, None, length=substeps)
     sensors = jnp.clip(data.qvel[wheel_dofs] / v_max, -1.0, 1.0)
@@ -200,51 +166,3 @@ def _layout(alone: mujoco.MjModel, world: mujoco.MjModel, pre: str) -> np.ndarra
   if offset != state_size(world) or len(out) != state_size(alone):
     raise ValueError("state_map: the integration state has components this map does not know")
   return out
-
-
-# ------------------------------------------------------------------ MJX-Warp: substeps in one call
-
-_MULTISTEP: dict = {}
-
-
-def warp_multistep(n: int):
-  """``step_n(mjx_model, data)``: n physics steps of MJX-Warp in one FFI call.
-
-  MJX's warp `step` is one Python FFI call per physics step, whose cost grows with every
-  buffer it passes (the whole mjx.Data); with Warp's graph mode, the kernels of one call are
-  captured once and replayed. Here the shim MJX calls inside the FFI runs MuJoCo Warp's step
-  n times, so a control step is one call and one captured graph of n steps: the same kernels
-  on the same buffers in the same order, bit for bit what n calls compute. (It reuses MJX's
-  generated marshalling by swapping the shim it calls while the function is traced.)
-  """
-  if n in _MULTISTEP:
-    return _MULTISTEP[n]
-  import functools
-  from mujoco.mjx.warp import ffi
-  from mujoco.mjx.warp import forward as mjxw_forward
-  one = mjxw_forward._step_shim  # pylint: disable=protected-access
-
-  @functools.wraps(one)  # the same signature: MJX derives the FFI's buffers from it
-  def shim(*args, **kwargs):
-    for _ in range(n):
-      one(*args, **kwargs)
-
-  def traced(m, d):
-    mjxw_forward._step_shim = shim
-    try:
-      return mjxw_forward._step_jax_impl(m, d)  # pylint: disable=protected-access
-    finally:
-      mjxw_forward._step_shim = one
-
-  @jax.custom_batching.custom_vmap
-  @ffi.marshal_jax_warp_callable
-  def step_n(m, d):
-    return traced(m, d)
-
-  @step_n.def_vmap
-  @ffi.marshal_custom_vmap
-  def step_n_vmap(unused_axis_size, is_batched, m, d):
-    return step_n(m, d), is_batched[1]
-
-  _MULTISTEP[n] = step_n
-  return step_n

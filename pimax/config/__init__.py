@@ -5,8 +5,9 @@ seeds. A `[physics]` value, a `[learning]` value (except `frozen`) or `sensor_no
 list is a sweep axis: every run carries its own value, and all values of an axis run in one
 compiled program. `load(path, sets)` reads a file, applies `--set dotted.key=value` overrides
 (values parsed as TOML), derives what the file leaves open (the metrics windows), validates
-everything and returns an `Experiment`; any problem is a `ConfigError` whose one-line message
-names the key, the value and what is allowed.
+everything and returns a frozen `Experiment`; any problem is a `ConfigError` whose one-line
+message names the key, the value and what is allowed. `with_values(exp, overrides)` and
+`with_sets(exp, sets)` build a new experiment from one (nothing is ever changed in place).
 
 Nothing here imports JAX or MuJoCo: a bad file is rejected before either loads.
 """
@@ -21,17 +22,21 @@ import pathlib
 import tomllib
 
 from pimax.config.checks import _check_type, _fields, _is_int, validate
-from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, SCHEDULES, SCHEMA_VERSION, ConfigError,
-                                 Experiment, Init, Learning, Metrics, resolved_params)
+from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
+                                 SIMULATORS, ConfigError, Experiment, Init, LearningPoint, Learning, Metrics, Run, controllers,
+                                 dotted, label, resolved_params, sensor_states)
 
-__all__ = ["CONTROL", "FUSE", "IMPLS", "LEARNING_SWEEPABLE", "SCHEDULES", "SCHEMA_VERSION", "ConfigError",
-           "Experiment", "Init", "Learning", "Metrics", "resolved_params", "validate", "load", "from_dict",
-           "with_sets", "parse_set", "deep_update", "diff", "dumps"]
+__all__ = ["CONTROL", "FUSE", "IMPLS", "SIMULATORS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION",
+           "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers", "dotted",
+           "label", "resolved_params", "sensor_states",
+           "validate", "load", "from_dict", "parse_parent", "with_sets", "with_values", "parse_set", "deep_update", "diff", "dumps"]
 
 
-def _merge(target, data: dict, prefix: str = ""):
-  """Applies a (nested) dict of overrides onto a dataclass instance, checking keys and types."""
-  fields = _fields(type(target))
+def _merge(cls, base: dict, data: dict, prefix: str = "") -> dict:
+  """``base`` (a plain dict of ``cls``'s fields) with the (nested) overrides ``data`` applied,
+  every key and type checked against ``cls``."""
+  fields = _fields(cls)
+  out = dict(base)
   for key, value in data.items():
     full = prefix + key
     if key not in fields:
@@ -40,14 +45,30 @@ def _merge(target, data: dict, prefix: str = ""):
     if dataclasses.is_dataclass(typ):
       if not isinstance(value, dict):
         raise ConfigError(f"{full}={value!r}: must be a table [{full}]")
-      _merge(getattr(target, key), value, full + ".")
+      out[key] = _merge(typ, base[key], value, full + ".")
     elif key == "physics":
       if not isinstance(value, dict):
         raise ConfigError(f"{full}={value!r}: must be a table [physics]")
-      target.physics.update(value)
+      out[key] = dict(base[key], **value)
     else:
       _check_type(full, value, typ)
-      setattr(target, key, value)
+      out[key] = value
+  return out
+
+
+def _frozen(value):
+  """Lists as tuples, recursively."""
+  if isinstance(value, (list, tuple)):
+    return tuple(_frozen(v) for v in value)
+  return value
+
+
+def _build(data: dict) -> Experiment:
+  """A frozen Experiment from a merged plain dict."""
+  kw = {k: _frozen(v) for k, v in data.items() if k not in ("learning", "metrics", "init", "physics")}
+  return Experiment(**kw, learning=Learning(**{k: _frozen(v) for k, v in data["learning"].items()}),
+                    metrics=Metrics(**data["metrics"]), init=Init(**data["init"]),
+                    physics=tuple((k, _frozen(v)) for k, v in data["physics"].items()))
 
 
 def parse_set(item: str) -> dict:
@@ -80,9 +101,9 @@ def deep_update(a: dict, b: dict) -> dict:
 
 def from_dict(data: dict) -> Experiment:
   """An Experiment from a (nested) dict of overrides: merged, derived, validated."""
-  exp = Experiment()
-  _merge(exp, copy.deepcopy(data))
-  _derive(exp)
+  merged = _merge(Experiment, Experiment().to_dict(), copy.deepcopy(data))
+  _derive(merged)
+  exp = _build(merged)
   validate(exp)
   return exp
 
@@ -103,23 +124,42 @@ def load(path: str | pathlib.Path | None, sets: list[str] = ()) -> Experiment:
   return from_dict(data)
 
 
+def with_values(exp: Experiment, overrides: dict) -> Experiment:
+  """A new experiment: ``exp`` with the nested ``overrides`` applied (the metrics windows
+  derived anew where the overrides leave them unset)."""
+  return from_dict(deep_update(exp.to_dict(), copy.deepcopy(overrides)))
+
+
 def with_sets(exp: Experiment, sets: list[str]) -> Experiment:
-  """``exp`` with ``--set`` overrides applied (derived fields derived anew where unset)."""
-  data = exp.to_dict()
+  """``exp`` with ``--set`` overrides applied."""
+  overrides: dict = {}
   for item in sets:
-    deep_update(data, parse_set(item))
-  return from_dict(data)
+    deep_update(overrides, parse_set(item))
+  return with_values(exp, overrides)
 
 
-def _derive(exp: Experiment) -> None:
-  """Fills the metrics windows a file leaves open, so that `--set steps=200 --set chunk=100`
-  works on any file: log_every divides chunk, coverage_window is a multiple of it."""
-  m = exp.metrics
-  if m.log_every is None and _is_int(exp.chunk) and exp.chunk > 0:
-    m.log_every = math.gcd(exp.chunk, 1000)
-  if m.coverage_window is None and _is_int(m.log_every) and m.log_every > 0 and _is_int(exp.steps):
-    window = max(m.log_every, 1000 // m.log_every * m.log_every)
-    m.coverage_window = max(m.log_every, min(window, exp.steps // m.log_every * m.log_every))
+def _derive(data: dict) -> None:
+  """Fills the metrics windows a file leaves open (in the merged dict), so that `--set
+  steps=200 --set chunk=100` works on any file: log_every divides chunk, coverage_window is a
+  multiple of it."""
+  m, chunk, steps = data["metrics"], data["chunk"], data["steps"]
+  if m["log_every"] is None and _is_int(chunk) and chunk > 0:
+    m["log_every"] = math.gcd(chunk, 1000)
+  log_every = m["log_every"]
+  if m["coverage_window"] is None and _is_int(log_every) and log_every > 0 and _is_int(steps):
+    window = max(log_every, 1000 // log_every * log_every)
+    m["coverage_window"] = max(log_every, min(window, steps // log_every * log_every))
+
+
+def parse_parent(spec: str) -> tuple[pathlib.Path, int | None]:
+  """'DIR' or 'DIR@STEP' (init.parent, --from) -> (DIR, STEP or None: the latest checkpoint)."""
+  if "@" in spec:
+    d, s = spec.rsplit("@", 1)
+    try:
+      return pathlib.Path(d), int(s)
+    except ValueError:
+      raise ConfigError(f"--from {spec!r}: the part after @ must be a step number")
+  return pathlib.Path(spec), None
 
 
 def diff(a: dict, b: dict, prefix: str = "") -> list[str]:

@@ -1,5 +1,6 @@
 """Checks of an Experiment: every problem is a ConfigError whose one line names the key, the
-value and what is allowed. Plain Python: physics checks run on the parameters, not a model.
+value (as a file writes it: a list, not a tuple) and what is allowed. Plain Python: physics
+checks run on the parameters, not a model.
 """
 
 from __future__ import annotations
@@ -9,13 +10,18 @@ import typing
 from typing import Any
 
 from pimax.chain import params as chain_params
-from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, SCHEDULES, ConfigError, Experiment,
-                                 resolved_params)
+from pimax.config.schema import (CONTROL, FUSE, IMPLS, PER_RUN, SCHEDULES, SIMULATORS, ConfigError, Experiment, _plain,
+                                 dotted, resolved_params)
 
 
 def _fields(cls) -> dict[str, Any]:
   hints = typing.get_type_hints(cls)
   return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _r(value) -> str:
+  """A value as the file wrote it (tuples shown as lists)."""
+  return repr(_plain(value))
 
 
 def _type_name(typ) -> str:
@@ -27,12 +33,12 @@ def _check_type(key: str, value, typ):
     return
   if typ is float and isinstance(value, int) and not isinstance(value, bool):
     return
-  if typ is list:
-    if not isinstance(value, list):
-      raise ConfigError(f"{key}={value!r}: must be a list")
+  if typ is tuple:
+    if not isinstance(value, (list, tuple)):
+      raise ConfigError(f"{key}={_r(value)}: must be a list")
     return
   if typ is int and isinstance(value, bool) or not isinstance(value, typ):
-    raise ConfigError(f"{key}={value!r}: must be of type {_type_name(typ)}")
+    raise ConfigError(f"{key}={_r(value)}: must be of type {_type_name(typ)}")
 
 
 def _is_int(x) -> bool:
@@ -41,42 +47,42 @@ def _is_int(x) -> bool:
 
 def _positive_int(key, value, minimum=1):
   if not _is_int(value) or value < minimum:
-    raise ConfigError(f"{key}={value!r}: must be an integer >= {minimum}")
+    raise ConfigError(f"{key}={_r(value)}: must be an integer >= {minimum}")
 
 
-def _axis_values(key: str, value) -> list:
-  if isinstance(value, list):
+def _axis_values(key: str, value) -> tuple:
+  if isinstance(value, tuple):
     if not value:
       raise ConfigError(f"{key}=[]: a swept value must be a non-empty list")
     if len(set(map(repr, value))) != len(value):
-      raise ConfigError(f"{key}={value!r}: has repeated entries")
+      raise ConfigError(f"{key}={_r(value)}: has repeated entries")
     return value
-  return [value]
+  return (value,)
 
 
 def _number(key, v, minimum=None, below=None, integer=False):
   if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
-    raise ConfigError(f"{key}={v!r}: must be {'an integer' if integer else 'a number'}")
+    raise ConfigError(f"{key}={_r(v)}: must be {'an integer' if integer else 'a number'}")
   if minimum is not None and v < minimum:
-    raise ConfigError(f"{key}={v!r}: must be >= {minimum}")
+    raise ConfigError(f"{key}={_r(v)}: must be >= {minimum}")
   if below is not None and not v < below:
-    raise ConfigError(f"{key}={v!r}: must be < {below}")
+    raise ConfigError(f"{key}={_r(v)}: must be < {below}")
 
 
 def validate(exp: Experiment) -> None:
   for key in ("robots", "control", "bins"):
     value = getattr(exp, key)
     if not value:
-      raise ConfigError(f"{key}={value!r}: must be a non-empty list")
+      raise ConfigError(f"{key}={_r(value)}: must be a non-empty list")
     if len(set(map(str, value))) != len(value):
-      raise ConfigError(f"{key}={value!r}: has repeated entries")
+      raise ConfigError(f"{key}={_r(value)}: has repeated entries")
   if not isinstance(exp.name, str) or not exp.name or "/" in exp.name:
-    raise ConfigError(f"name={exp.name!r}: must be a non-empty string without '/'")
+    raise ConfigError(f"name={_r(exp.name)}: must be a non-empty string without '/'")
   for r in exp.robots:
     _positive_int("robots", r)
   for c in exp.control:
     if c not in CONTROL:
-      raise ConfigError(f"control={c!r}: allowed are {', '.join(map(repr, CONTROL))}")
+      raise ConfigError(f"control={_r(c)}: allowed are {', '.join(map(repr, CONTROL))}")
   for b in exp.bins:
     _positive_int("bins", b, 2)
     if b > 255:
@@ -84,8 +90,8 @@ def validate(exp: Experiment) -> None:
   if "combined" in exp.control and max(exp.bins) > 8:
     raise ConfigError(f"bins={max(exp.bins)} with control='combined': allowed are bins <= 8 "
                       f"(a combined controller's delta has bins^6 entries)")
-  if isinstance(exp.seeds, bool) or not isinstance(exp.seeds, (int, list)):
-    raise ConfigError(f"seeds={exp.seeds!r}: must be an int n (seeds 0..n-1) or a list of ints")
+  if isinstance(exp.seeds, bool) or not isinstance(exp.seeds, (int, tuple)):
+    raise ConfigError(f"seeds={_r(exp.seeds)}: must be an int n (seeds 0..n-1) or a list of ints")
   if isinstance(exp.seeds, int):
     _positive_int("seeds", exp.seeds)
   else:
@@ -94,7 +100,7 @@ def validate(exp: Experiment) -> None:
     for s in exp.seeds:
       _positive_int("seeds", s, 0)
     if len(set(exp.seeds)) != len(exp.seeds):
-      raise ConfigError(f"seeds={exp.seeds!r}: has repeated entries")
+      raise ConfigError(f"seeds={_r(exp.seeds)}: has repeated entries")
   _positive_int("steps", exp.steps)
   _positive_int("chunk", exp.chunk)
   _positive_int("checkpoint_every", exp.checkpoint_every)
@@ -107,12 +113,17 @@ def validate(exp: Experiment) -> None:
   if exp.checkpoint_every % exp.chunk:
     raise ConfigError(f"checkpoint_every={exp.checkpoint_every}: must be a multiple of chunk={exp.chunk}")
   _validate_metrics(exp)
+  if exp.simulator not in SIMULATORS:
+    raise ConfigError(f"simulator={_r(exp.simulator)}: allowed are {', '.join(map(repr, SIMULATORS))}")
   if exp.impl not in IMPLS:
-    raise ConfigError(f"impl={exp.impl!r}: allowed are {', '.join(map(repr, IMPLS))}")
+    raise ConfigError(f"impl={_r(exp.impl)}: allowed are {', '.join(map(repr, IMPLS))}")
+  if exp.simulator == "mujoco" and exp.impl != "auto":
+    raise ConfigError(f"impl={_r(exp.impl)} with simulator='mujoco': impl picks MJX's implementation; allowed with "
+                      f"the mujoco simulator is only impl='auto' (or set simulator='mjx')")
   if exp.fuse not in FUSE:
-    raise ConfigError(f"fuse={exp.fuse!r}: allowed are {', '.join(map(repr, FUSE))}")
-  if exp.init.combine_split and exp.control != ["combined"]:
-    raise ConfigError(f"init.combine_split=true with control={exp.control!r}: allowed only with "
+    raise ConfigError(f"fuse={_r(exp.fuse)}: allowed are {', '.join(map(repr, FUSE))}")
+  if exp.init.combine_split and exp.control != ("combined",):
+    raise ConfigError(f"init.combine_split=true with control={_r(exp.control)}: allowed only with "
                       f"control=['combined'] (the seeded controllers are combined)")
   if exp.init.combine_split and not exp.init.parent:
     raise ConfigError("init.combine_split=true needs init.parent (a results directory of split runs)")
@@ -127,7 +138,7 @@ def _validate_metrics(exp: Experiment) -> None:
   for key in ("traj_head", "traj_tail", "null_shifts"):
     _positive_int(f"metrics.{key}", getattr(m, key), 0)
   if not isinstance(m.streams, bool):
-    raise ConfigError(f"metrics.streams={m.streams!r}: must be true or false")
+    raise ConfigError(f"metrics.streams={_r(m.streams)}: must be true or false")
   if exp.chunk % m.log_every:
     raise ConfigError(f"metrics.log_every={m.log_every}: must divide chunk={exp.chunk}")
   if m.coverage_window % m.log_every:
@@ -142,14 +153,15 @@ def _validate_metrics(exp: Experiment) -> None:
 def _validate_learning(exp: Experiment) -> None:
   lr = exp.learning
   if not isinstance(lr.frozen, bool):
-    raise ConfigError(f"learning.frozen={lr.frozen!r}: must be true or false (it cannot be swept)")
+    raise ConfigError(f"learning.frozen={_r(lr.frozen)}: must be true or false (it cannot be swept)")
   n_a = max(exp.bins) ** 2 if "combined" in exp.control else max(exp.bins)
-  for name in LEARNING_SWEEPABLE + ("sensor_noise",):
-    key = name if name == "sensor_noise" else f"learning.{name}"
-    for v in _axis_values(key, exp.sensor_noise if name == "sensor_noise" else getattr(lr, name)):
+  values = exp.per_run_values()
+  for name in PER_RUN:
+    key = dotted(name)
+    for v in _axis_values(key, values[key]):
       if name == "schedule":
         if v not in SCHEDULES:
-          raise ConfigError(f"learning.schedule={v!r}: allowed are {', '.join(SCHEDULES)}")
+          raise ConfigError(f"learning.schedule={_r(v)}: allowed are {', '.join(SCHEDULES)}")
       elif name == "k0":
         _number(key, v, minimum=0, integer=True)
         if v >= 2**24:
@@ -162,12 +174,12 @@ def _validate_learning(exp: Experiment) -> None:
 
 def _validate_physics(exp: Experiment) -> None:
   types = chain_params.field_types()
-  for key, value in exp.physics.items():
+  for key, value in exp.physics:
     if key not in types:
       raise ConfigError(f"physics.{key}: unknown key; allowed are {', '.join(types)}")
-    if isinstance(value, list):
+    if isinstance(value, tuple):
       if key in chain_params.STATIC:
-        raise ConfigError(f"physics.{key}={value!r}: cannot be swept (it changes the program); "
+        raise ConfigError(f"physics.{key}={_r(value)}: cannot be swept (it changes the program); "
                           f"sweepable are {', '.join(k for k in types if k not in chain_params.STATIC)}")
       _axis_values(f"physics.{key}", value)
       for v in value:

@@ -1,5 +1,7 @@
 """The typed experiment: one default for every key (docs/method.md says what they mean).
 
+Frozen all the way down: an `Experiment` holds tuples and frozen dataclasses, so a value once
+loaded never changes; `--set` and `--from` build new ones (`pimax.config.with_values`).
 Plain Python: nothing here imports JAX or MuJoCo.
 """
 
@@ -14,16 +16,25 @@ from pimax.chain import params as chain_params
 SCHEMA_VERSION = 2  # of config.json; 1 had no version (and other physics defaults)
 SCHEDULES = ("harmonic", "floored", "warm", "warm_floored", "constant")
 CONTROL = ("split", "combined")
+SIMULATORS = ("auto", "mujoco", "mjx")
 IMPLS = ("auto", "jax", "warp")
 FUSE = ("auto", "none", "length", "world")
 LEARNING_SWEEPABLE = ("schedule", "eta_min", "eta0", "k0", "floor")
+# A run's own values (a list of any of them sweeps): the learning schedule and floor, and the
+# sensor noise, which sits at the top level of a file.
+PER_RUN = LEARNING_SWEEPABLE + ("sensor_noise",)
+
+
+def dotted(name: str) -> str:
+  """The key of a per-run value in a file and in --set: 'learning.eta0', 'sensor_noise'."""
+  return "sensor_noise" if name == "sensor_noise" else f"learning.{name}"
 
 
 class ConfigError(ValueError):
   pass
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Learning:
   """Learning-rate schedule eta_k and alpha's floor (docs/method.md §1). Any field but `frozen`
   may be a list: a sweep axis inside one program."""
@@ -36,7 +47,7 @@ class Learning:
   frozen: bool = False  # act with the policy, learn nothing (analysis runs, branches)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Metrics:
   """What is measured (docs/method.md §5). Fields left as None are derived from steps and chunk."""
 
@@ -52,7 +63,7 @@ class Metrics:
   streams: bool = False  # also keep every step's sensors, actions and robot positions (analysis runs)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Init:
   """Where runs start. Empty `parent`: afresh. Else a results directory[@step] (as --from)."""
 
@@ -61,12 +72,64 @@ class Init:
   fresh_physics: bool = False  # copy only the learners (and keys), start the physics afresh
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
+class LearningPoint:
+  """One run's per-run values (one point of the learning and sensor-noise axes)."""
+
+  schedule: str
+  eta_min: float
+  eta0: float
+  k0: int
+  floor: float
+  sensor_noise: float
+
+  def dotted(self) -> dict:
+    """{'learning.schedule': ..., ..., 'sensor_noise': ...}."""
+    return {dotted(k): getattr(self, k) for k in PER_RUN}
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+  """One run of an experiment: its grid coordinates."""
+
+  index: int  # position in the experiment's run list
+  robots: int
+  control: str
+  bins: int
+  seed: int
+  physics: tuple  # the physics point: ((ChainParams field, value), ...) overrides
+  learning: LearningPoint  # schedule, eta_min, eta0, k0, floor, sensor_noise
+
+  @property
+  def cohort_key(self) -> tuple:
+    return (self.robots, self.control, self.bins)
+
+  def values(self) -> dict:
+    """Every per-run value by dotted key (physics.* overrides and the learning values)."""
+    return {**{f"physics.{k}": v for k, v in self.physics}, **self.learning.dotted()}
+
+
+def controllers(robots: int, control: str) -> int:
+  """Controllers of a run: one per wheel (split) or per robot (combined)."""
+  return 2 * robots if control == "split" else robots
+
+
+def sensor_states(control: str, bins: int) -> int:
+  """Sensor states (= actions) of one controller: bins (split) or bins^2 (combined)."""
+  return bins if control == "split" else bins ** 2
+
+
+def label(robots: int, control: str, bins: int) -> str:
+  """'r-c' (robots-controllers), with '/b<bins>' where bins != 4: '1-2', '3-3', '1-2/b8'."""
+  return f"{robots}-{controllers(robots, control)}" + ("" if bins == 4 else f"/b{bins}")
+
+
+@dataclasses.dataclass(frozen=True)
 class Experiment:
   name: str = "default"
-  robots: list = dataclasses.field(default_factory=lambda: [1])
-  control: list = dataclasses.field(default_factory=lambda: ["split"])
-  bins: list = dataclasses.field(default_factory=lambda: [4])
+  robots: tuple = (1,)
+  control: tuple = ("split",)
+  bins: tuple = (4,)
   seeds: Any = 4  # an int n (seeds 0..n-1) or a list of ints
   steps: int = 20_000
   chunk: int = 1000  # control steps per call of the compiled program
@@ -74,54 +137,88 @@ class Experiment:
   keep_checkpoints: int = 3  # the newest checkpoints kept; 0 keeps every one
   keep_period: int = 0  # also keep every checkpoint at a multiple of this step (branch points); 0: none
   sensor_noise: Any = 0.0  # sd of Gaussian noise on each sensor value before binning; a list sweeps
+  simulator: str = "auto"  # physics engine: "mujoco" (MuJoCo C on CPU threads), "mjx" (MJX on the JAX devices),
+  #                           "auto" (mujoco without an accelerator or below the GPU crossover, else mjx)
   impl: str = "auto"  # MJX implementation: "jax", "warp", or "auto" (warp on a GPU, jax on a CPU)
-  fuse: str = "auto"  # "none": a program per cohort; "length": one program, one MJX batch per chain
-  #                      length; "world": chains of every length in one MJX world; "auto": world on
-  #                      a GPU (latency-bound), length on a CPU (throughput-bound)
-  warp_graph: bool = True  # impl warp: a control step's substeps in one FFI call and captured graph
+  fuse: str = "auto"  # "none": a program per cohort; "length": one program, one batch per chain length;
+  #                      "world": chains of every length in one world; "auto": world for MJX on a GPU
+  #                      (latency-bound), length elsewhere (throughput-bound)
   warp_deterministic: bool = False  # impl warp: run-to-run deterministic atomics (bitwise on a GPU, ~9x slower)
-  learning: Learning = dataclasses.field(default_factory=Learning)
-  metrics: Metrics = dataclasses.field(default_factory=Metrics)
-  init: Init = dataclasses.field(default_factory=Init)
-  physics: dict = dataclasses.field(default_factory=dict)  # ChainParams overrides; lists sweep
+  learning: Learning = Learning()
+  metrics: Metrics = Metrics()
+  init: Init = Init()
+  physics: tuple = ()  # ((ChainParams field, value), ...): overrides, a tuple value sweeps
 
   # ------------------------------------------------------------------ derived
   @property
-  def seed_list(self) -> list[int]:
-    return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
+  def seed_list(self) -> tuple:
+    return tuple(range(self.seeds)) if isinstance(self.seeds, int) else tuple(self.seeds)
 
-  def physics_axes(self) -> dict[str, list]:
-    return {k: v for k, v in self.physics.items() if isinstance(v, list)}
+  def physics_overrides(self) -> dict:
+    """The [physics] table: field -> value (a tuple sweeps)."""
+    return dict(self.physics)
 
-  def physics_points(self) -> list[dict]:
-    """Every combination of the physics axes, as override dicts (fixed values included)."""
-    fixed = {k: v for k, v in self.physics.items() if not isinstance(v, list)}
+  def physics_axes(self) -> dict:
+    return {k: v for k, v in self.physics if isinstance(v, tuple)}
+
+  def physics_points(self) -> tuple:
+    """Every combination of the physics axes, as override tuples ((field, value), ...) with
+    the fixed values included: hashable, and `resolved_params` gives the ChainParams."""
+    fixed = tuple((k, v) for k, v in self.physics if not isinstance(v, tuple))
     axes = self.physics_axes()
-    return [dict(fixed, **dict(zip(axes, combo))) for combo in itertools.product(*axes.values())]
+    return tuple(fixed + tuple(zip(axes, combo)) for combo in itertools.product(*axes.values()))
 
-  def learning_values(self) -> dict[str, Any]:
-    """The per-run learning values (and sensor_noise) by dotted key; lists are sweep axes."""
-    out = {f"learning.{k}": getattr(self.learning, k) for k in LEARNING_SWEEPABLE}
-    out["sensor_noise"] = self.sensor_noise
-    return out
+  def per_run_values(self) -> dict:
+    """The per-run values by dotted key (learning.*, sensor_noise); tuples are sweep axes."""
+    return {dotted(k): (self.sensor_noise if k == "sensor_noise" else getattr(self.learning, k)) for k in PER_RUN}
 
-  def learning_axes(self) -> dict[str, list]:
-    return {k: v for k, v in self.learning_values().items() if isinstance(v, list)}
+  def learning_axes(self) -> dict:
+    return {k: v for k, v in self.per_run_values().items() if isinstance(v, tuple)}
 
-  def learning_points(self) -> list[dict]:
-    """Every combination of the learning axes: dicts of schedule, eta_min, eta0, k0, floor,
-    sensor_noise (plain names)."""
-    values = {k.split(".")[-1]: (v if isinstance(v, list) else [v]) for k, v in self.learning_values().items()}
-    return [dict(zip(values, combo)) for combo in itertools.product(*values.values())]
+  def learning_points(self) -> tuple:
+    """Every combination of the learning and sensor-noise axes, as LearningPoint."""
+    values = [v if isinstance(v, tuple) else (v,) for v in self.per_run_values().values()]
+    return tuple(LearningPoint(*combo) for combo in itertools.product(*values))
 
-  def sweep_axes(self) -> dict[str, list]:
+  def sweep_axes(self) -> dict:
     """Every sweep axis by dotted key (physics.*, learning.*, sensor_noise)."""
     return {**{f"physics.{k}": v for k, v in self.physics_axes().items()}, **self.learning_axes()}
 
+  def runs(self) -> tuple:
+    """The runs in order: robots × control × bins × physics points × learning points × seeds."""
+    out = []
+    for r in self.robots:
+      for c in self.control:
+        for b in self.bins:
+          for point in self.physics_points():
+            for learning in self.learning_points():
+              for seed in self.seed_list:
+                out.append(Run(len(out), r, c, b, seed, point, learning))
+    return tuple(out)
+
+  def cohorts(self) -> dict:
+    """(robots, control, bins) -> the runs of that static shape, in order of first appearance."""
+    out: dict = {}
+    for run in self.runs():
+      out.setdefault(run.cohort_key, []).append(run)
+    return {k: tuple(v) for k, v in out.items()}
+
   def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
+    """The experiment as the nested dict a file would give (lists, a [physics] table)."""
+    out = _plain(dataclasses.asdict(self))
+    out["physics"] = {k: _plain(v) for k, v in self.physics}
+    return out
 
 
-def resolved_params(point: dict) -> chain_params.ChainParams:
-  """The full ChainParams of a physics point (override dict)."""
-  return chain_params.ChainParams(**point)
+def _plain(x):
+  """Tuples as lists, recursively (the JSON and TOML form)."""
+  if isinstance(x, dict):
+    return {k: _plain(v) for k, v in x.items()}
+  if isinstance(x, (list, tuple)):
+    return [_plain(v) for v in x]
+  return x
+
+
+def resolved_params(point) -> chain_params.ChainParams:
+  """The full ChainParams of a physics point (override pairs or a dict)."""
+  return chain_params.ChainParams(**dict(point))

@@ -13,7 +13,9 @@ import sys
 
 import jax
 
+import pimax
 from pimax import config as cfg, results
+from pimax.chain import meta as chain_meta
 from pimax.engine import branch, checkpoint, loop, plan as plan_mod, program, sharding
 
 
@@ -23,36 +25,97 @@ class ResumeError(ValueError):
 
 def make_plan(exp: cfg.Experiment) -> plan_mod.Plan:
   return plan_mod.make_plan(exp, devices=jax.device_count(), backend=jax.default_backend(),
-                            processes=jax.process_count())
+                            processes=jax.process_count(), cpu_devices=jax.device_count("cpu"))
 
 
-def _finish(engine: program.Engine, state: program.State, streams: list, out: pathlib.Path) -> list[dict]:
-  saved = program.host_saveable(engine, state)
-  finals = [sharding.host(f, c.size) for f, c in zip(engine.finals(state), engine.plan.cohorts)]
-  return results.write(out, engine.plan, saved, finals, streams)
+def config_record(plan: plan_mod.Plan, parent: dict | None) -> dict:
+  """config.json: everything a results directory says about how it was made, written once."""
+  import mujoco
+  import numpy as np
+  import platform
+  dev = jax.devices()[0]
+  return dict(schema_version=cfg.SCHEMA_VERSION, experiment=plan.exp.to_dict(),
+              physics=chain_meta.physics_points(plan.exp), models=chain_meta.model_fingerprints(plan.exp),
+              layout=plan.layout(), cohorts=plan.cohort_records(),
+              simulator=dict(resolved=plan.simulator, why=plan.simulator_why), parent=parent,
+              software=dict(pimax=pimax.__version__, jax=jax.__version__, mujoco=mujoco.__version__,
+                            numpy=np.__version__, python=platform.python_version(),
+                            device=getattr(dev, "device_kind", dev.platform)))
 
 
-def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False):
+def _finish(engine: program.Engine, state: program.State, streams: list, out: pathlib.Path, meta: dict) -> list[dict]:
+  """The results of the final state, and the end-of-run figure, from the values in hand."""
+  plan = engine.plan
+  glob = engine.to_saveable(state)
+  saved = [jax.tree.map(lambda x: x[:c.size], sv) for c, sv in zip(plan.cohorts, sharding.host(glob))]
+  finals = [sharding.host(f, c.size) for f, c in zip(engine.finals(glob), plan.cohorts)]
+  cohorts = results.cohorts_of(plan.exp, meta)
+  rows = results.write(out, plan.exp, cohorts, saved, finals, streams, seeded=results.read_seed(out),
+                       writer=sharding.is_writer())
+  if sharding.is_writer():
+    from pimax.report import figures
+    figures.intrinsic_pi(out / "intrinsic_pi.png", cohorts, [sv["pi_log"] for sv in saved],
+                         plan.exp.metrics.log_every, plan.cohorts[0].params.control_dt, plan.exp.steps)
+  return rows
+
+
+def announce(plan: plan_mod.Plan, threads: int | None) -> str:
+  """The run's first line: what runs where, before anything is compiled."""
+  where = (f"MuJoCo C on {threads or default_threads()} CPU threads" if plan.simulator == "mujoco"
+           else f"MJX ({plan.impl}) on {plan.devices} {plan.backend} device(s)")
+  return (f"pimax: {plan.exp.name}: {len(plan.runs)} runs in {len(plan.cohorts)} cohorts "
+          f"({', '.join(c.label for c in plan.cohorts)}), {plan.exp.steps:,} control steps each; "
+          f"physics: {where} ({plan.simulator_why}); learning on {plan.devices} {plan.backend} device(s)")
+
+
+def default_threads() -> int:
+  from pimax.engine import sim_mujoco
+  return sim_mujoco.default_threads()
+
+
+def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: int | None = None, kind: str = "run"):
   """Runs ``exp`` into ``out`` (afresh, or from ``exp.init.parent``). Returns (plan, rows, timing)."""
   out = pathlib.Path(out)
   if checkpoint.steps(out):
     raise ResumeError(f"{out} already holds checkpoints: `pimax resume {out}` continues it, or choose another --out")
   plan = make_plan(exp)
-  engine = program.build(plan)
+  if not quiet and sharding.is_writer():
+    print(announce(plan, threads), file=sys.stderr, flush=True)
+  engine = program.build(plan, threads=threads)
+  seeded = {}
   if exp.init.parent:
-    saved, parent = branch.seed(engine, out)
+    saved, parent, seeded = branch.seed(engine)
     state = engine.from_saveable(saved)
   else:
     state, parent = engine.init(), None
+  meta = config_record(plan, parent)
   if sharding.is_writer():
-    results.write_config(out, plan, parent)
-  state, streams, timing = loop.run(engine, state, out, 0, quiet)
-  return plan, _finish(engine, state, streams, out), timing
+    results.write_config(out, meta)
+    if seeded:
+      results.write_seed(out, seeded)
+  state, streams, timing = loop.run(engine, state, out, 0, quiet, segment(plan, kind, threads))
+  return plan, _finish(engine, state, streams, out, meta), timing
 
 
-def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False):
+def segment(plan: plan_mod.Plan, kind: str, threads: int | None) -> dict:
+  """The static part of a timing record: what ran, on what."""
+  import mujoco
+  from pimax import machine
+  dev = jax.devices()[0]
+  return dict(kind=kind, simulator=plan.simulator, impl=plan.impl, backend=plan.backend, devices=plan.devices,
+              threads=(threads or default_threads()) if plan.simulator == "mujoco" else None,
+              runs=len(plan.runs), machine=machine.describe(getattr(dev, "device_kind", dev.platform)),
+              versions=dict(jax=jax.__version__, mujoco=mujoco.__version__))
+
+
+def recorded_layout(meta: dict) -> dict:
+  """config.json's layout; a directory written before the simulator was a choice ran MJX."""
+  return {"simulator": "mjx", **meta["layout"]}
+
+
+def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads: int | None = None):
   """Continues ``out`` from its latest finished checkpoint, bit-identical to an uninterrupted
-  run on the same layout. Refuses another config, layout, physics or chain model."""
+  run on the same layout. Refuses another config, layout, simulator, physics or chain model."""
   out = pathlib.Path(out)
   exp, meta = results.read_config(out)
   if sets:
@@ -60,10 +123,14 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False):
     if changed:
       raise ResumeError(f"refusing to resume {out} with a different config: " + "; ".join(changed))
   plan = make_plan(exp)
-  if plan.layout() != meta["layout"]:
-    raise ResumeError(f"refusing to resume {out}: checkpoint layout {meta['layout']} != this machine's "
+  then = recorded_layout(meta)
+  if plan.simulator != then["simulator"]:
+    raise ResumeError(f"refusing to resume {out}: it ran on the {then['simulator']} simulator and would continue on "
+                      f"{plan.simulator} here ({plan.simulator_why}); a run continues on the simulator it began on")
+  if plan.layout() != then:
+    raise ResumeError(f"refusing to resume {out}: checkpoint layout {then} != this machine's "
                       f"{plan.layout()}")
-  results.check_same_model(meta, plan, f"resume {out}")
+  chain_meta.check_same_model(meta, exp, f"resume {out}")
   have = checkpoint.steps(out)
   if not have:
     raise ResumeError(f"{out}: no checkpoint yet, nothing to resume: rerunning the same `pimax run` command "
@@ -72,11 +139,13 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False):
     raise ResumeError(f"{out}: already complete ({exp.steps:,} steps); `pimax report {out}` reports it")
   if plan.impl == "warp" and plan.backend != "cpu" and sharding.is_writer():
     print(resume_note(exp), file=sys.stderr)
-  engine = program.build(plan)
+  if not quiet and sharding.is_writer():
+    print(announce(plan, threads), file=sys.stderr, flush=True)
+  engine = program.build(plan, threads=threads)
   step, saved = checkpoint.restore(out, engine)
   state = engine.from_saveable(saved)
-  state, streams, timing = loop.run(engine, state, out, step, quiet)
-  return plan, _finish(engine, state, streams, out), timing
+  state, streams, timing = loop.run(engine, state, out, step, quiet, segment(plan, "resume", threads))
+  return plan, _finish(engine, state, streams, out, meta), timing
 
 
 def resume_note(exp: cfg.Experiment) -> str:
@@ -107,7 +176,7 @@ def analysis_experiment(d: pathlib.Path, steps: int) -> cfg.Experiment:
   return cfg.from_dict(data)
 
 
-def analyze(d: pathlib.Path, steps: int = 36_000, quiet: bool = False):
+def analyze(d: pathlib.Path, steps: int = 36_000, quiet: bool = False, threads: int | None = None):
   """The learned controllers of DIR frozen, run ``steps`` more control steps from where they
   were, recording every action, sensor value and robot position; results in DIR/analysis/."""
   d = pathlib.Path(d)
@@ -115,4 +184,4 @@ def analyze(d: pathlib.Path, steps: int = 36_000, quiet: bool = False):
   out = d / "analysis"
   if out.exists():
     shutil.rmtree(out)
-  return run(exp, out, quiet=quiet)
+  return run(exp, out, quiet=quiet, threads=threads, kind="analysis")

@@ -6,7 +6,8 @@ every axis the parent swept, and same bins — or half the bins, when the new ru
 controllers are seeded by bin upscaling (method §2: each cell of alpha, p and delta is split
 between its two children, `maps.upscale`). With ``combine_split`` a combined controller of
 robot i is the product of the parent's two split controllers of that robot's wheels
-(`maps.combined_from_split`); the seeded policies and their intrinsic PI go to seed.npz.
+(`maps.combined_from_split`); the seeded policies and their intrinsic PI are returned, for
+the L2 distance the results report at the end.
 """
 
 from __future__ import annotations
@@ -18,39 +19,29 @@ import jax
 import numpy as np
 
 from pimax import config as cfg, maps, results, rule
-from pimax.chain import model as chain_model
+from pimax.chain import meta as chain_meta, model as chain_model
 from pimax.engine import checkpoint, plan as plan_mod, program, sharding
-
-
-def parse_from(spec: str) -> tuple[pathlib.Path, int | None]:
-  if "@" in spec:
-    d, s = spec.rsplit("@", 1)
-    try:
-      return pathlib.Path(d), int(s)
-    except ValueError:
-      raise cfg.ConfigError(f"--from {spec!r}: the part after @ must be a step number")
-  return pathlib.Path(spec), None
 
 
 def _point_index(exp: cfg.Experiment, run: plan_mod.RunSpec) -> int:
   return exp.physics_points().index(run.physics)
 
 
-def seed(engine: program.Engine, out: pathlib.Path) -> tuple[tuple, dict]:
-  """The child's initial saveable arrays (global) and config.json's "parent" entry."""
+def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
+  """The child's initial saveable arrays (global), config.json's "parent" entry, and per
+  combined-from-split cohort index its seeded policies and their intrinsic PI."""
   plan, exp = engine.plan, engine.plan.exp
-  pdir, pstep = parse_from(exp.init.parent)
+  pdir, pstep = cfg.parse_parent(exp.init.parent)
   parent = results.load(pdir, arrays=False)
   pexp = parent.exp
   pstep, psaved = checkpoint.restore_host(pdir, pstep)
-  pplan = plan_mod.make_plan(pexp)
   swept = list(pexp.sweep_axes())
   key_of = lambda run, control, bins: (run.robots, control, bins, run.seed, tuple(run.values()[k] for k in swept))
   by_key = {}
-  for c in pplan.cohorts:
-    for j, run in enumerate(c.runs):
+  for c in parent.cohorts:  # as the parent's config.json recorded them: its checkpoint's order
+    for j, run in enumerate(c.spec.runs):
       by_key[key_of(run, run.control, run.bins)] = (c.index, j, run)
-  child_models = results.model_fingerprints(plan)
+  child_models = chain_meta.model_fingerprints(exp)
   init = jax.tree.map(np.array, sharding.host(engine.to_saveable(engine.init())))
   seeded = {}
   combine = jax.jit(jax.vmap(maps.combined_from_split))
@@ -96,19 +87,30 @@ def seed(engine: program.Engine, out: pathlib.Path) -> tuple[tuple, dict]:
           raise cfg.ConfigError(f"--from {pdir}: the parent's physics state of robots={run.robots} does not fit this "
                                 f"chain model (state layout {theirs} != {mine}, e.g. another root or MuJoCo); "
                                 f"use --fresh-physics to copy only the learners")
-        sv["physics"][j] = psv["physics"]
+        values = physics_values(psv["physics"])
+        sv["physics"][j] = as_physics(values, sv["physics"].dtype)
         if up:
-          s = _states_from_physics(run, psv["physics"])
+          s = _states_from_physics(run, values)
       if not (up and exp.init.fresh_physics):
         sv["s"][j] = s
     if exp.init.combine_split:
       pi = jax.vmap(jax.vmap(rule.intrinsic_pi))(rule.LearnerState(**sv["learner"]))
-      seeded[f"alpha_{c.index}"] = sv["learner"]["alpha"][:c.size]
-      seeded[f"intrinsic_pi_{c.index}"] = np.asarray(pi)[:c.size]
-  if seeded and sharding.is_writer():
-    out.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out / "seed.npz", **seeded)
-  return program.put_saveable(engine, init), dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics)
+      seeded[c.index] = dict(alpha=sv["learner"]["alpha"][:c.size], intrinsic_pi=np.asarray(pi)[:c.size])
+  return (program.put_saveable(engine, init), dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics),
+          seeded)
+
+
+def physics_values(saved: np.ndarray) -> np.ndarray:
+  """A run's saved physics as float64 integration-state values, whichever simulator saved it
+  (MJX: float32 values; MuJoCo C: the float64 values as pairs of uint32 words)."""
+  saved = np.ascontiguousarray(saved)
+  return saved.view(np.float64) if saved.dtype == np.uint32 else saved.astype(np.float64)
+
+
+def as_physics(values: np.ndarray, dtype) -> np.ndarray:
+  """float64 integration-state values as a simulator saves them (the inverse of `physics_values`)."""
+  values = np.ascontiguousarray(values, np.float64)
+  return values.view(np.uint32) if np.dtype(dtype) == np.uint32 else values.astype(dtype)
 
 
 def _describe(run: plan_mod.RunSpec, swept: list) -> str:

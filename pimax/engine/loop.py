@@ -14,6 +14,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+from pimax import results
 from pimax.engine import checkpoint, program, sharding
 
 
@@ -25,9 +26,12 @@ class Interrupted(Exception):
     super().__init__(f"interrupted in {out}")
 
 
-def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: int = 0, quiet: bool = False):
+def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: int = 0, quiet: bool = False,
+        segment: dict | None = None):
   """Advances every run from control step ``start`` to the experiment's end, saving a
-  checkpoint every `checkpoint_every` steps and at the end.
+  checkpoint every `checkpoint_every` steps and at the end; at each checkpoint and at the end
+  the segment's timing (``segment`` and the wall time, steps and compilation so far) goes to
+  DIR/timing.json.
 
   Returns (state, streams per cohort or None, timing). On Ctrl-C, waits for a checkpoint
   being written and raises `Interrupted` naming the last finished one.
@@ -40,6 +44,19 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
              desc=f"{exp.name}: {n_runs} runs, {len(plan.cohorts)} cohorts")
   streams: list = [None] * len(plan.cohorts)
   t_start, step, t_warm = time.perf_counter(), start, None
+  began = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+  def timing(now: int) -> dict:
+    wall = time.perf_counter() - t_start
+    first = (t_warm - t_start) if t_warm else None
+    warm_steps = now - start - exp.chunk
+    rate = warm_steps / (time.perf_counter() - t_warm) if t_warm and warm_steps > 0 else None
+    return dict(segment or {}, began=began, start_step=start, end_step=now, steps=now - start, wall_s=wall,
+                compile_and_first_chunk_s=first, control_steps_per_s_after_first_chunk=rate)
+
+  def record(now: int) -> None:
+    if sharding.is_writer():
+      results.write_timing(out, timing(now))
   try:
     while step < exp.steps:
       state, ys = engine.advance(state)
@@ -61,6 +78,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
         bar.set_postfix_str(f"{done * n_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s")
       if step % exp.checkpoint_every == 0 or step == exp.steps:
         checkpoint.save(mngr, step, engine, state)
+        record(step)
     mngr.wait_until_finished()
   except KeyboardInterrupt:
     mngr.wait_until_finished()
@@ -69,7 +87,4 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   finally:
     mngr.close()
     bar.close()
-  wall = time.perf_counter() - t_start
-  timing = dict(wall_s=wall, steps=exp.steps - start,
-                compile_and_first_chunk_s=(t_warm - t_start) if t_warm else None)
-  return state, streams, timing
+  return state, streams, timing(step)

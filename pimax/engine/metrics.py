@@ -7,8 +7,9 @@ a 5-10 run). The sum over a histogram's cells of n log n is accumulated along th
 codes, element by element, as (j+1) log(j+1) − j log j for the j-th repeat of a code.
 
 Its null breaks the pairing of X_t and X_{t+1} by circularly shifting the second stream: the
-marginals stay exactly those of the pairs, so only the joint entropy changes, and what the
-estimator reports on a shifted stream is its bias at this sample size and bin count.
+marginals stay exactly those of the pairs, so only the joint entropy changes, and what an
+estimator reports on a shifted stream is its bias at this sample size and bin count. The null
+is computed with both estimators, so that a value is always set against its own estimator's.
 """
 
 from __future__ import annotations
@@ -79,13 +80,16 @@ def transfer_pi(x, size: int):
 
 
 def transfer_pi_null(x, size: int, shifts):
-  """Plug-in I(X_t; X_{t+1+tau}) in bits for each circular shift tau in ``shifts`` (n,) of
-  the second stream: the same estimator with the pairing broken. Returns (n,)."""
+  """I(X_t; X_{t+1+tau}) in bits for each circular shift tau in ``shifts`` (n,) of the second
+  stream, by both estimators of `transfer_pi`: the same estimators with the pairing broken.
+  Returns (plug_in, miller_madow), each (n,)."""
   a, b = x[:-1].astype(jnp.int32), x[1:].astype(jnp.int32)
-  h_a, _ = _entropy_sorted(a)
-  h_b, _ = _entropy_sorted(b)  # a circular shift leaves b's histogram as it is
-  joint = lambda tau: _entropy_sorted(a * size + jnp.roll(b, tau))[0]
-  return h_a + h_b - jax.lax.map(joint, shifts)
+  n = a.shape[0]
+  h_a, k_a = _entropy_sorted(a)
+  h_b, k_b = _entropy_sorted(b)  # a circular shift leaves b's histogram as it is
+  h_ab, k_ab = jax.lax.map(lambda tau: _entropy_sorted(a * size + jnp.roll(b, tau)), shifts)
+  plug = h_a + h_b - h_ab
+  return plug, plug + ((k_a - 1) + (k_b - 1) - (k_ab - 1)) / (2.0 * n * LN2)
 
 
 def _joint(stream, bins: int):
@@ -103,7 +107,8 @@ def recorded_pi(stream, bins: int):
 
 
 def recorded_pi_null(stream, bins: int, shifts):
-  """Per-robot plug-in recorded-data PI under circular shifts: (r, len(shifts))."""
+  """Per-robot recorded-data PI under circular shifts: (plug_in, miller_madow), each
+  (r, len(shifts))."""
   return jax.vmap(lambda x: transfer_pi_null(x, bins * bins, shifts), in_axes=1)(_joint(stream, bins))
 
 

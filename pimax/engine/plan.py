@@ -9,39 +9,20 @@
 
 `make_plan(exp, devices, backend)` computes all of it from the typed config, the device count
 and the backend; nothing here touches a device, so the layout recorded in config.json (and
-checked on resume) is known before anything is built.
+checked on resume) is known before anything is built. It also resolves the *simulator*, the
+physics engine every world steps on: MuJoCo's C engine on CPU threads (`mujoco`) or MJX on the
+JAX devices (`mjx`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 
 from pimax import config as cfg
 from pimax.chain import params as chain_params
 
 
-@dataclasses.dataclass(frozen=True)
-class RunSpec:
-  """One run of an experiment: its grid coordinates."""
-
-  index: int  # position in the experiment's run list
-  robots: int
-  control: str
-  bins: int
-  seed: int
-  physics: dict  # the physics point (ChainParams overrides)
-  learning: dict  # schedule, eta_min, eta0, k0, floor, sensor_noise
-
-  @property
-  def cohort_key(self) -> tuple:
-    return (self.robots, self.control, self.bins)
-
-  def values(self) -> dict:
-    """Every per-run value by dotted key (physics.* overrides and the learning values)."""
-    out = {f"physics.{k}": v for k, v in self.physics.items()}
-    out.update({("sensor_noise" if k == "sensor_noise" else f"learning.{k}"): v for k, v in self.learning.items()})
-    return out
+RunSpec = cfg.Run  # one run of an experiment (pimax.config)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,17 +51,17 @@ class CohortSpec:
   @property
   def n_ctrl(self) -> int:
     """Controllers per run: one per wheel (split) or per robot (combined)."""
-    return 2 * self.robots if self.control == "split" else self.robots
+    return cfg.controllers(self.robots, self.control)
 
   @property
   def n_states(self) -> int:
     """Sensor states (= actions) per controller: b (split) or b^2 (combined)."""
-    return self.bins if self.control == "split" else self.bins ** 2
+    return cfg.sensor_states(self.control, self.bins)
 
   @property
   def label(self) -> str:
     """'r-c' (robots-controllers), with '/b<bins>' where bins != 4: '1-2', '3-3', '1-2/b8'."""
-    return f"{self.robots}-{self.n_ctrl}" + ("" if self.bins == 4 else f"/b{self.bins}")
+    return cfg.label(self.robots, self.control, self.bins)
 
   @property
   def size(self) -> int:
@@ -120,7 +101,9 @@ class GroupSpec:
 @dataclasses.dataclass(frozen=True)
 class Plan:
   exp: cfg.Experiment
-  impl: str  # "jax" or "warp" (auto resolved)
+  simulator: str  # "mujoco" (C threads) or "mjx" (auto resolved)
+  simulator_why: str  # why auto chose it (or "set in the experiment"); recorded, not part of the layout
+  impl: str | None  # MJX implementation, "jax" or "warp" (auto resolved); None for the mujoco simulator
   fuse: str  # "none", "length" or "world" (auto resolved)
   devices: int
   processes: int
@@ -130,9 +113,16 @@ class Plan:
   groups: tuple  # GroupSpec
   programs: tuple  # per program, the group indices it advances
 
+  def cohort_records(self) -> list[dict]:
+    """config.json's "cohorts": each cohort's static shape and its runs, written once and read
+    back by `pimax.results` (which never plans)."""
+    return [dict(index=c.index, label=c.label, robots=c.robots, control=c.control, bins=c.bins, n_ctrl=c.n_ctrl,
+                 n_states=c.n_states, runs=[r.index for r in c.runs]) for c in self.cohorts]
+
   def layout(self) -> dict:
     """What bitwise reproducibility depends on (config.json's "layout"; a resume must match)."""
-    return dict(backend=self.backend, impl=self.impl, fuse=self.fuse, device_count=self.devices,
+    return dict(simulator=self.simulator, backend=self.backend, impl=self.impl, fuse=self.fuse,
+                device_count=self.devices,
                 process_count=self.processes,
                 cohorts=[dict(label=c.label, runs=c.size, padded=c.padded) for c in self.cohorts],
                 worlds=[dict(chains=list(g.chains), cohorts=[[self.cohorts[i].label for i in s] for s in g.slots],
@@ -140,20 +130,8 @@ class Plan:
                 programs=[list(p) for p in self.programs])
 
 
-def expand(exp: cfg.Experiment) -> list[RunSpec]:
-  """The runs in order: robots × control × bins × physics points × learning points × seeds."""
-  runs = []
-  for r in exp.robots:
-    for c in exp.control:
-      for b in exp.bins:
-        for point in exp.physics_points():
-          for learning in exp.learning_points():
-            for seed in exp.seed_list:
-              runs.append(RunSpec(len(runs), r, c, b, seed, point, learning))
-  return runs
-
-
-def _sizes(exp: cfg.Experiment) -> Sizes:
+def sizes(exp: cfg.Experiment) -> Sizes:
+  """The metric buffers' lengths (the same for every run of an experiment)."""
   m = exp.metrics
   return Sizes(logs=exp.steps // m.log_every, windows=exp.steps // m.coverage_window,
                head=-(-min(m.traj_head, exp.steps) // m.traj_every),
@@ -172,21 +150,49 @@ def resolve_impl(impl: str, backend: str) -> str:
   return "warp" if _gpu(backend) else "jax"
 
 
-def resolve_fuse(fuse: str, backend: str) -> str:
-  """"auto" is one world for every chain length on a GPU, where a physics step costs its
-  latency whatever the batch, and a batch per chain length on a CPU, where a merged world's
-  larger dense solve costs more arithmetic than the batches it replaces."""
+def resolve_fuse(fuse: str, backend: str, simulator: str = "mjx") -> str:
+  """"auto" is one world for every chain length for MJX on a GPU, where a physics step costs
+  its latency whatever the batch, and a batch per chain length elsewhere (MuJoCo C, or MJX on
+  a CPU), where a merged world's larger dense solve costs more arithmetic than the batches it
+  replaces."""
   if fuse != "auto":
     return fuse
-  return "world" if _gpu(backend) else "length"
+  return "world" if simulator == "mjx" and _gpu(backend) else "length"
 
 
-def make_plan(exp: cfg.Experiment, devices: int = 1, backend: str = "cpu", processes: int = 1) -> Plan:
-  runs = expand(exp)
-  by_key: dict = {}
-  for run in runs:
-    by_key.setdefault(run.cohort_key, []).append(run)
-  sizes = _sizes(exp)
+# Robots stepped per control step (summed over every run) above which MJX-Warp on a GPU beats
+# MuJoCo C on the host's CPU threads (benchmarks/NOTES.md: the crossover on one H100 host).
+CROSSOVER_ROBOTS = 3500
+
+
+def resolve_simulator(simulator: str, backend: str, robots_per_step: int, impl: str = "auto") -> tuple[str, str]:
+  """(simulator, why): "auto" is MuJoCo C wherever JAX has no accelerator, and on an
+  accelerator below `CROSSOVER_ROBOTS` robots per control step (C's cost grows with the
+  robots, a GPU's barely), MJX above; an explicit MJX ``impl`` ("jax", "warp") means MJX."""
+  if simulator != "auto":
+    return simulator, "set in the experiment"
+  if impl != "auto":
+    return "mjx", f"auto: impl={impl!r} names an MJX implementation"
+  if not _gpu(backend):
+    return "mujoco", f"auto: JAX backend {backend} (no accelerator): MuJoCo C on the CPU threads"
+  if robots_per_step < CROSSOVER_ROBOTS:
+    return "mujoco", (f"auto: {robots_per_step} robots per control step, below the GPU crossover of "
+                      f"{CROSSOVER_ROBOTS}: MuJoCo C on the CPU threads")
+  return "mjx", (f"auto: {robots_per_step} robots per control step, at or above the GPU crossover of "
+                 f"{CROSSOVER_ROBOTS}: MJX on the GPU")
+
+
+def make_plan(exp: cfg.Experiment, devices: int = 1, backend: str = "cpu", processes: int = 1,
+              cpu_devices: int | None = None) -> Plan:
+  """The plan of ``exp`` on ``devices`` JAX devices of the default ``backend`` (and
+  ``cpu_devices`` CPU devices, where the mujoco simulator's learning runs: beside the C
+  physics, on XLA's CPU backend, even on a host with an accelerator)."""
+  simulator, why = resolve_simulator(exp.simulator, backend, _robots_per_step(exp, devices), exp.impl)
+  if simulator == "mujoco":
+    backend, devices = "cpu", cpu_devices or (devices if backend == "cpu" else 1)
+  runs = exp.runs()
+  by_key = exp.cohorts()
+  buffers = sizes(exp)
   cohorts = []
   for i, members in enumerate(by_key.values()):
     padded = len(members) + (-len(members) % devices)
@@ -198,12 +204,30 @@ def make_plan(exp: cfg.Experiment, devices: int = 1, backend: str = "cpu", proce
     cohorts.append(CohortSpec(
         index=i, robots=members[0].robots, control=members[0].control, bins=members[0].bins, runs=members,
         padded=padded, points=tuple(points), point_of=tuple(points[cfg.resolved_params(r.physics)] for r in all_runs),
-        sizes=sizes))
-  fuse = resolve_fuse(exp.fuse, backend)
+        sizes=buffers))
+  fuse = resolve_fuse(exp.fuse, backend, simulator)
   groups = _groups(fuse, cohorts)
   programs = tuple((g.index,) for g in groups) if fuse == "none" else (tuple(g.index for g in groups),)
-  return Plan(exp=exp, impl=resolve_impl(exp.impl, backend), fuse=fuse, devices=devices, processes=processes,
-              backend=backend, runs=tuple(runs), cohorts=tuple(cohorts), groups=tuple(groups), programs=programs)
+  return Plan(exp=exp, simulator=simulator, simulator_why=why,
+              impl=resolve_impl(exp.impl, backend) if simulator == "mjx" else None, fuse=fuse, devices=devices,
+              processes=processes, backend=backend, runs=tuple(runs), cohorts=tuple(cohorts), groups=tuple(groups),
+              programs=programs)
+
+
+@dataclasses.dataclass
+class _Draft:
+  """A group being assembled: its slots' chain lengths and cohorts, physics and batch."""
+
+  chains: list
+  slots: list
+  params: chain_params.ChainParams
+  batch: int
+  swept: bool
+
+
+def _robots_per_step(exp: cfg.Experiment, devices: int) -> int:
+  """Robots stepped per control step (padding included), for the simulator choice."""
+  return sum((len(v) + (-len(v) % devices)) * robots for (robots, _, _), v in exp.cohorts().items())
 
 
 def _groups(fuse: str, cohorts: list[CohortSpec]) -> list[GroupSpec]:
@@ -211,42 +235,34 @@ def _groups(fuse: str, cohorts: list[CohortSpec]) -> list[GroupSpec]:
   those of one chain length and one identical physics point ("length"); and then, for
   "world", such groups of every chain length that share the physics point and the number of
   worlds, in one world of several chains."""
-  singles: list[list] = []  # [chains, slots, params, batch, swept]
+  drafts: list[_Draft] = []
   by_key: dict = {}
   for c in cohorts:
     swept = len(c.points) > 1
     key = None if fuse == "none" or swept else (c.robots, c.params)
     if key is not None and key in by_key:
-      g = singles[by_key[key]]
-      g[1][0].append(c.index)
-      g[3] += c.padded
+      d = drafts[by_key[key]]
+      d.slots[0].append(c.index)
+      d.batch += c.padded
       continue
     if key is not None:
-      by_key[key] = len(singles)
-    singles.append([(c.robots,), [[c.index]], c.params, c.padded, swept])
+      by_key[key] = len(drafts)
+    drafts.append(_Draft(chains=[c.robots], slots=[[c.index]], params=c.params, batch=c.padded, swept=swept))
   if fuse == "world":
-    merged: list[list] = []
+    merged: list[_Draft] = []
     where: dict = {}
-    for g in singles:
-      key = None if g[4] else (g[2], g[3])
+    for d in drafts:
+      key = None if d.swept else (d.params, d.batch)
       if key is not None and key in where:
         m = merged[where[key]]
-        m[0] += g[0]
-        m[1] += g[1]
+        m.chains += d.chains
+        m.slots += d.slots
         continue
       if key is not None:
         where[key] = len(merged)
-      merged.append([g[0], list(g[1]), g[2], g[3], g[4]])
-    singles = merged
-  return [GroupSpec(index=i, chains=tuple(g[0]), slots=tuple(tuple(s) for s in g[1]), params=g[2], batch=g[3],
-                    swept=g[4]) for i, g in enumerate(singles)]
+      merged.append(d)
+    drafts = merged
+  return [GroupSpec(index=i, chains=tuple(d.chains), slots=tuple(tuple(s) for s in d.slots), params=d.params,
+                    batch=d.batch, swept=d.swept) for i, d in enumerate(drafts)]
 
 
-def control_dt(plan: Plan) -> float:
-  """Seconds of simulated time per control step (the same for every physics point)."""
-  return plan.cohorts[0].params.control_dt
-
-
-def bound_bits(n_states: int) -> float:
-  """The intrinsic-PI bound of a controller with n_states sensor states: log2 S."""
-  return math.log2(n_states)

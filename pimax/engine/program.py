@@ -1,16 +1,17 @@
 """The one program factory: advance some groups of runs by a chunk of control steps.
 
-`build(plan)` does all static work once — the mesh, every group's `World`, every cohort's
-per-run values — and returns a frozen `Engine` whose jitted functions are pure functions of
-arrays: `init` (fresh state), `chunk[p]` (program p of `plan.programs` one chunk further),
-`to_saveable` / `from_saveable` (the checkpoint's plain arrays) and `finals` (recorded-data
-PI and its null at the end).
+`build(plan)` does all static work once — the mesh, every group's world on the plan's
+simulator (`sim_mujoco`: MuJoCo C on CPU threads; `sim_mjx`: MJX on the JAX devices), every
+program's flat layout of runs and per-run values — and returns a frozen `Engine` whose jitted
+functions are pure functions of arrays: `init` (fresh state), `programs[p]` (program p of
+`plan.programs` one chunk further), `to_saveable` / `from_saveable` (the checkpoint's plain
+arrays, one dict per cohort) and `finals` (recorded-data PI and its null at the end).
 
 A chunk is `lax.scan` over log intervals of `lax.scan` over control steps; one control step
-is, for every cohort, `runs.act` (vmapped over its runs); for every group, one vmapped MJX
-step of its worlds; for every cohort, `runs.learn`; and a world whose step went bad is
-frozen at its last good state, with every run in it. A lone cohort is a group of one.
-Each device steps its own runs (`shard_map`, no communication).
+is `runs.act` for every run of the program at once; one physics step of every group's worlds
+under those wheel commands (the simulator's `advance`); `runs.learn`; and a world whose step
+went bad is frozen at its last good state, with every run in it. Each device steps its own
+runs (`shard_map`, no communication).
 """
 
 from __future__ import annotations
@@ -21,10 +22,11 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from pimax import rule
-from pimax.engine import metrics as M, runs, sharding, worlds as W
+from pimax.engine import metrics, runs, sharding
 from pimax.engine.plan import Plan
 
 NULL_SALT = 0x5EED  # folds a run's seed into the key of its recorded-PI null shifts
@@ -35,84 +37,118 @@ NULL_SALT = 0x5EED  # folds a run's seed into the key of its recorded-PI null sh
 class State:
   """The whole experiment on the devices."""
 
-  worlds: tuple  # per group: mjx.Data batched over its worlds
-  runs: tuple  # per cohort: runs.RunState batched over its (padded) runs
+  physics: tuple  # per group: its worlds' physics (mjx.Data, or MuJoCo C state rows)
+  runs: tuple  # per program: runs.RunState of its cohorts, flat
+
+
+@dataclasses.dataclass(frozen=True)
+class Wiring:
+  """How one program's flat runs sit in its groups' worlds (static, per device)."""
+
+  groups: tuple  # the program's group indices
+  commands: tuple  # per group: (worlds, 2 R) flat wheel of each world wheel
+  sensors: np.ndarray  # (W,) index into the groups' world wheels, concatenated, of each flat wheel
+  positions: np.ndarray  # (R,) index into the groups' world robots, concatenated, of each flat robot
+  run_world: np.ndarray  # (N,) index into the groups' worlds, concatenated, of each flat run
+  world_lo: tuple  # per group, its first world in that concatenation
+  worlds: int  # worlds of the program on one device
 
 
 @dataclasses.dataclass(frozen=True)
 class Engine:
   plan: Plan
   mesh: Any
-  worlds: tuple  # World per group
-  params: tuple  # runs.RunParams per cohort (global arrays)
+  worlds: tuple  # per group: the simulator's World
+  flats: tuple  # per program: runs.Flat
+  params: tuple  # per program: runs.RunParams (global arrays)
+  seeds: tuple  # per cohort: (padded,) uint32 seeds (global arrays)
   init: Callable  # () -> State
-  chunk: tuple  # per program: (models, params, worlds, runs) -> (worlds, runs, streams)
-  to_saveable: Callable  # State -> list of dicts (one per cohort) of plain arrays
-  from_saveable: Callable  # list of dicts -> State
-  finals: Callable  # State -> per cohort (recorded_pi, recorded_pi_mm, recorded_pi_null)
+  programs: tuple  # per program: (models, params, physics, runs) -> (physics, runs, streams)
+  to_saveable: Callable  # State -> per cohort a dict of plain arrays
+  from_saveable: Callable  # per cohort dicts -> State
+  finals: Callable  # per cohort saveable -> per cohort (recorded PI plug-in, Miller–Madow, and their nulls)
 
   def models(self, groups) -> tuple:
     return tuple(self.worlds[g].model for g in groups)
 
   def advance(self, state: State) -> tuple[State, list]:
     """Every run one chunk further. Returns (state, per cohort its streams or None)."""
-    worlds, rs, streams = list(state.worlds), list(state.runs), [None] * len(state.runs)
+    physics, rs, streams = list(state.physics), list(state.runs), [None] * len(self.plan.cohorts)
     for p, groups in enumerate(self.plan.programs):
-      cohorts = _cohorts(self.plan, groups)
-      out_w, out_r, ys = self.chunk[p](self.models(groups), tuple(self.params[c] for c in cohorts),
-                                       tuple(worlds[g] for g in groups), tuple(rs[c] for c in cohorts))
-      for g, d in zip(groups, out_w):
-        worlds[g] = d
-      for c, st, y in zip(cohorts, out_r, ys if ys is not None else [None] * len(cohorts)):
-        rs[c], streams[c] = st, y
-    return State(tuple(worlds), tuple(rs)), streams
+      out_phys, rs[p], ys = self.programs[p](self.models(groups), self.params[p],
+                                             tuple(physics[g] for g in groups), rs[p])
+      for g, d in zip(groups, out_phys):
+        physics[g] = d
+      if ys is not None:
+        for place, y in zip(self.flats[p].places, ys):
+          streams[place.cohort] = y
+    return State(tuple(physics), tuple(rs)), streams
+
+
+def simulator(plan: Plan):
+  """The simulator module of a plan: the one place where the choice is read."""
+  if plan.simulator == "mujoco":
+    from pimax.engine import sim_mujoco
+    return sim_mujoco
+  from pimax.engine import sim_mjx
+  return sim_mjx
+
+
+def _precision(plan: Plan):
+  # MJX's jax implementation on a GPU would use TF32 matrix products by default, which
+  # strays from MuJoCo C from the first step; full float32 products keep it with C.
+  return jax.default_matmul_precision("highest") if plan.impl == "jax" else contextlib.nullcontext()
+
+
+def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
+  """The engine of a plan. ``threads``: MuJoCo C threads per device (default: every core the
+  process may use, shared by the devices of this process); not part of the layout."""
+  mesh = mesh or sharding.make_mesh(plan.backend if plan.simulator == "mujoco" else None)
+  if mesh.size != plan.devices:
+    raise ValueError(f"the plan is for {plan.devices} devices, the mesh has {mesh.size}")
+  sim = simulator(plan)
+  worlds = tuple(sim.build(plan, g, mesh, threads) for g in plan.groups)
+  shard = sharding.runs_sharding(mesh)
+  flats = tuple(runs.layout(plan, _cohorts(plan, groups)) for groups in plan.programs)
+  wirings = tuple(_wiring(plan, worlds, flat, groups) for flat, groups in zip(flats, plan.programs))
+  params = tuple(runs.RunParams(**{k: sharding.put_global(v, shard) for k, v in runs.run_params(plan, f).items()})
+                 for f in flats)
+  seeds = tuple(sharding.put_global(np.asarray([r.seed for r in c.padded_runs], np.uint32), shard)
+                for c in plan.cohorts)
+  smap = lambda f, in_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=P("runs"), check_vma=False)
+  specs = lambda groups: tuple(worlds[g].model_specs for g in groups)
+  every = tuple(range(len(plan.groups)))
+
+  def init_local(models, params):
+    with _precision(plan):
+      return _init(plan, sim, worlds, flats, wirings, models, params)
+
+  # Every state array is sharded along the runs, whichever function made it: one executable per
+  # program (a replicated and a run-sharded spec would be two cache entries on one device).
+  init = jax.jit(smap(init_local, (specs(every), P("runs"))), out_shardings=shard)
+  programs = tuple(
+      jax.jit(smap(_make_chunk(plan, sim, worlds, flat, wiring), (specs(groups), P("runs"), P("runs"), P("runs"))),
+              donate_argnums=(2, 3), out_shardings=shard)
+      for flat, wiring, groups in zip(flats, wirings, plan.programs))
+  to_saveable = jax.jit(smap(lambda models, st: _to_saveable(plan, sim, worlds, flats, models, st),
+                             (specs(every), P("runs"))))
+  from_saveable = jax.jit(smap(lambda models, sv: _from_saveable(plan, sim, worlds, flats, models, sv),
+                               (specs(every), P("runs"))), out_shardings=shard)
+  finals = jax.jit(smap(lambda seeds, sv: _finals(plan, seeds, sv), (P("runs"), P("runs"))))
+  models = tuple(w.model for w in worlds)
+  return Engine(plan=plan, mesh=mesh, worlds=worlds, flats=flats, params=params, seeds=seeds,
+                init=lambda: init(models, params),
+                programs=programs,
+                to_saveable=lambda st: to_saveable(models, st),
+                from_saveable=lambda sv: from_saveable(models, tuple(sv)),
+                finals=lambda sv: finals(seeds, tuple({"record": d["record"]} for d in sv)))
 
 
 def _cohorts(plan: Plan, groups) -> list[int]:
   return [c for g in groups for c in plan.groups[g].cohorts]
 
 
-def _precision(impl: str):
-  # MJX's jax implementation on a GPU would use TF32 matrix products by default, which
-  # strays from MuJoCo C from the first step; full float32 products keep it with C.
-  return jax.default_matmul_precision("highest") if impl == "jax" else contextlib.nullcontext()
-
-
-def build(plan: Plan, mesh=None) -> Engine:
-  mesh = mesh or sharding.make_mesh()
-  if mesh.size != plan.devices:
-    raise ValueError(f"the plan is for {plan.devices} devices, the mesh has {mesh.size}")
-  worlds = tuple(W.build(plan, g, mesh) for g in plan.groups)
-  shard = sharding.runs_sharding(mesh)
-  params = tuple(runs.RunParams(**{k: sharding.put_global(v, shard) for k, v in runs.run_params(c).items()})
-                 for c in plan.cohorts)
-  smap = lambda f, in_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=P("runs"), check_vma=False)
-  specs = lambda groups: tuple(worlds[g].model_specs for g in groups)
-  every = tuple(range(len(plan.groups)))
-
-  def init_local(models, params):
-    with _precision(plan.impl):
-      return _init(plan, worlds, models, params)
-
-  init = jax.jit(smap(init_local, (specs(every), P("runs"))))
-  chunks = tuple(jax.jit(smap(_make_chunk(plan, worlds, groups), (specs(groups), P("runs"), P("runs"), P("runs"))),
-                         donate_argnums=(2, 3)) for groups in plan.programs)
-  to_saveable = jax.jit(smap(lambda models, st: _to_saveable(plan, worlds, models, st), (specs(every), P("runs"))))
-  from_saveable = jax.jit(smap(lambda models, sv: _from_saveable(plan, worlds, models, sv), (specs(every), P("runs"))))
-  finals = jax.jit(smap(lambda params, st: _finals(plan, params, st), (P("runs"), P("runs"))))
-  models = tuple(w.model for w in worlds)
-  return Engine(plan=plan, mesh=mesh, worlds=worlds, params=params,
-                init=lambda: init(models, params),
-                chunk=chunks,
-                to_saveable=lambda st: to_saveable(models, st),
-                from_saveable=lambda sv: from_saveable(models, tuple(sv)),
-                finals=lambda st: finals(params, st.runs))
-
-
-# ------------------------------------------------------------------- local, per device
-
-
-def _slot_rows(plan: Plan, world: W.World, k: int) -> list[tuple[int, int, int]]:
+def _slot_rows(plan: Plan, world, k: int) -> list[tuple[int, int, int]]:
   """(cohort, first row, last row) of each cohort of slot k among a device's worlds."""
   out, lo = [], 0
   for c in world.spec.slots[k]:
@@ -122,125 +158,147 @@ def _slot_rows(plan: Plan, world: W.World, k: int) -> list[tuple[int, int, int]]
   return out
 
 
-def _init(plan, worlds, models, params):
-  data, rs = [], {}
-  for world, model in zip(worlds, models):
-    d = W.init_data(world, model)
-    sens = W.first_sensors(world, model, d)
+def _wiring(plan: Plan, worlds, flat: runs.Flat, groups) -> Wiring:
+  place = {pl.cohort: pl for pl in flat.places}
+  wheel_lo = np.concatenate([[0], np.cumsum(2 * flat.run_robots)[:-1]])
+  robot_lo = np.concatenate([[0], np.cumsum(flat.run_robots)[:-1]])
+  commands, world_lo = [], []
+  sensors = np.zeros(flat.wheels, np.int64)
+  positions = np.zeros(flat.robots, np.int64)
+  run_world = np.zeros(flat.runs, np.int64)
+  w_base = wheel_base = robot_base = 0
+  for g in groups:
+    world = worlds[g]
+    n_w, n_wheels, n_robots = world.local_batch, 2 * world.spec.n_robots, world.spec.n_robots
+    cmd = np.zeros((n_w, n_wheels), np.int64)
     for k in range(len(world.spec.chains)):
-      a, b = world.wheel_cols[k]
+      (a, b), (r0, r1) = world.wheel_cols[k], world.robot_rows[k]
       for c, lo, hi in _slot_rows(plan, world, k):
-        spec = plan.cohorts[c]
-        rs[c] = jax.vmap(lambda p, x: runs.init(spec, plan.exp, p, x))(params[c], sens[lo:hi, a:b])
-    data.append(d)
-  return State(tuple(data), tuple(rs[c] for c in range(len(plan.cohorts))))
+        pl = place[c]
+        for j in range(hi - lo):
+          run, w = pl.run_lo + j, lo + j
+          run_world[run] = w_base + w
+          wheels = wheel_lo[run] + np.arange(b - a)
+          cmd[w, a:b] = wheels
+          sensors[wheels] = wheel_base + w * n_wheels + np.arange(a, b)
+          positions[robot_lo[run] + np.arange(r1 - r0)] = robot_base + w * n_robots + np.arange(r0, r1)
+    commands.append(cmd)
+    world_lo.append(w_base)
+    w_base += n_w
+    wheel_base += n_w * n_wheels
+    robot_base += n_w * n_robots
+  return Wiring(groups=tuple(groups), commands=tuple(commands), sensors=sensors, positions=positions,
+                run_world=run_world, world_lo=tuple(world_lo), worlds=w_base)
 
 
-def _make_chunk(plan: Plan, worlds, groups):
+# ------------------------------------------------------------------- local, per device
+
+
+def _init(plan, sim, worlds, flats, wirings, models, params):
+  physics = tuple(sim.init_data(w, m) for w, m in zip(worlds, models))
+  first = [sim.first_sensors(w, m, d) for w, m, d in zip(worlds, models, physics)]
+  states = []
+  for flat, wiring, p in zip(flats, wirings, params):
+    sens = jnp.concatenate([first[g].reshape(-1) for g in wiring.groups])[wiring.sensors]
+    states.append(runs.init(flat, plan.exp, p, sens))
+  return State(physics, tuple(states))
+
+
+def _make_chunk(plan: Plan, sim, worlds, flat: runs.Flat, wiring: Wiring):
   exp = plan.exp
   m = exp.metrics
-  cohorts = _cohorts(plan, groups)
-  pos_of = {c: i for i, c in enumerate(cohorts)}
+  mine = tuple(worlds[g] for g in wiring.groups)
   per_interval = exp.chunk // m.log_every
 
-  def control_step(models, params, datas, sts):
-    acts = [jax.vmap(lambda st: runs.act(plan.cohorts[c], st))(sts[pos_of[c]]) for c in cohorts]
-    out_sts, ys, new_datas = [None] * len(cohorts), [None] * len(cohorts), []
-    for gi, g in enumerate(groups):
-      world, model, data = worlds[g], models[gi], datas[gi]
-      slot_rows = [_slot_rows(plan, world, k) for k in range(len(world.spec.chains))]
-      cmd = jnp.concatenate([jnp.concatenate([acts[pos_of[c]][0] for c, _, _ in rows]) for rows in slot_rows], axis=-1)
-      d, sens, rpos = jax.vmap(world.step, in_axes=(world.model_axes, 0, 0))(model, data, cmd)
-      bad = jax.vmap(runs.world_bad)(d)
-      failed_world = jnp.zeros_like(bad)
-      for k, rows in enumerate(slot_rows):
-        (a, b), (r0, r1) = world.wheel_cols[k], world.robot_rows[k]
-        centre = world.centre_rows[k]
-        failed_slot = []
-        for c, lo, hi in rows:
-          i = pos_of[c]
-          spec = plan.cohorts[c]
-          st, (s_out, a_out), failed = jax.vmap(
-              lambda p, st, x, pos, bd, carry: runs.learn(spec, exp, p, st, x, pos, bd, carry))(
-                  params[i], sts[i], sens[lo:hi, a:b], rpos[lo:hi, centre], bad[lo:hi], acts[i][1])
-          out_sts[i], ys[i] = st, (s_out, a_out, rpos[lo:hi, r0:r1])
-          failed_slot.append(failed)
-        failed_world = failed_world | jnp.concatenate(failed_slot)
-      # A world that went bad stays at its last good state, with every run in it.
-      new_datas.append(jax.vmap(lambda f, new, old: new.where(f, old))(failed_world, d, data))
-    return tuple(new_datas), tuple(out_sts), tuple(ys)
+  def control_step(models, params, datas, st):
+    cmd, carry = runs.act(flat, st)
+    world_failed = jnp.zeros((wiring.worlds,), bool).at[wiring.run_world].max(st.failed_at >= 0)
+    split = lambda x: [x[lo:lo + w.local_batch] for lo, w in zip(wiring.world_lo, mine)]
+    new, sens, pos, bad = sim.advance(mine, models, datas, tuple(cmd[c] for c in wiring.commands),
+                                      tuple(split(world_failed)))
+    sensors = jnp.concatenate([s.reshape(-1) for s in sens])[wiring.sensors]
+    positions = jnp.concatenate([q.reshape(-1, 2) for q in pos])[wiring.positions]
+    bad_run = jnp.concatenate(bad)[wiring.run_world]
+    st, (noisy, actions), failed = runs.learn(flat, exp, params, st, sensors, positions[flat.run_centre], bad_run,
+                                              carry)
+    # A world that went bad stays at its last good state, with every run in it.
+    frozen = jnp.zeros((wiring.worlds,), bool).at[wiring.run_world].max(failed)
+    datas = tuple(sim.freeze(w, f, n, o) for w, f, n, o in zip(mine, split(frozen), new, datas))
+    return datas, st, (noisy, actions, positions)
 
-  def interval(models, params, datas, sts):
-    (datas, sts), ys = jax.lax.scan(lambda c, _: _pair(control_step(models, params, *c)), (datas, sts), None,
-                                    length=m.log_every)
-    sts = tuple(jax.vmap(lambda st: runs.log(plan.cohorts[c], exp, st))(st) for c, st in zip(cohorts, sts))
-    return (datas, sts), ys
+  def interval(models, params, datas, st):
+    def body(carry, _):
+      datas, st, ys = control_step(models, params, *carry)
+      return (datas, st), ys
+    (datas, st), ys = jax.lax.scan(body, (datas, st), None, length=m.log_every)
+    return (datas, runs.log(flat, exp, st)), ys
 
-  def local(models, params, datas, sts):
-    with _precision(plan.impl):
-      (datas, sts), ys = jax.lax.scan(lambda c, _: interval(models, params, *c), (datas, sts), None,
-                                      length=per_interval)
+  def local(models, params, datas, st):
+    with _precision(plan):
+      (datas, st), ys = jax.lax.scan(lambda c, _: interval(models, params, *c), (datas, st), None,
+                                     length=per_interval)
     if not m.streams:
-      return datas, sts, None
-    # (intervals, log_every, runs, ...) -> (runs, chunk, ...)
-    ys = jax.tree.map(lambda y: jnp.moveaxis(y.reshape((-1,) + y.shape[2:]), 0, 1), ys)
-    return datas, sts, ys
+      return datas, st, None
+    ys = jax.tree.map(lambda y: y.reshape((-1,) + y.shape[2:]), ys)  # (intervals, log_every, ...) -> (chunk, ...)
+    return datas, st, tuple(runs.streams_to_cohorts(flat, ys))
 
   return local
 
 
-def _pair(out):
-  datas, sts, ys = out
-  return (datas, sts), ys
-
-
-def _to_saveable(plan, worlds, models, state: State) -> tuple:
+def _to_saveable(plan, sim, worlds, flats, models, state: State) -> tuple:
   """Per cohort a dict of plain arrays: the run state, keys as key data, and each run's
   physics as the integration state of its chain alone."""
   out = [None] * len(plan.cohorts)
-  for world, model, data in zip(worlds, models, state.worlds):
-    chains = W.chain_states(world, model, data)
+  for flat, st in zip(flats, state.runs):
+    for place, d in zip(flat.places, runs.to_cohorts(flat, st)):
+      d["key"] = jax.random.key_data(d["key"])
+      d["learner"] = {f.name: getattr(d["learner"], f.name) for f in dataclasses.fields(rule.LearnerState)}
+      out[place.cohort] = d
+  for world, model, data in zip(worlds, models, state.physics):
+    chains = sim.chain_states(world, model, data)
     for k in range(len(world.spec.chains)):
       for c, lo, hi in _slot_rows(plan, world, k):
-        st = state.runs[c]
-        d = {f.name: getattr(st, f.name) for f in dataclasses.fields(runs.RunState) if f.name not in ("learner", "key")}
-        d["physics"] = chains[k][lo:hi]
-        d["key"] = jax.random.key_data(st.key)
-        d["learner"] = {f.name: getattr(st.learner, f.name) for f in dataclasses.fields(rule.LearnerState)}
-        out[c] = d
+        out[c]["physics"] = chains[k][lo:hi]
   return tuple(out)
 
 
-def _from_saveable(plan, worlds, models, saved) -> State:
-  datas, rs = [], [None] * len(plan.cohorts)
+def _from_saveable(plan, sim, worlds, flats, models, saved) -> State:
+  physics = []
   for world, model in zip(worlds, models):
-    states = []
-    for k in range(len(world.spec.chains)):
-      states.append(jnp.concatenate([saved[c]["physics"] for c, _, _ in _slot_rows(plan, world, k)]))
-    datas.append(W.from_chain_states(world, model, states))
-  for c, sv in enumerate(saved):
-    kw = {k: v for k, v in sv.items() if k not in ("physics", "key", "learner")}
-    rs[c] = runs.RunState(learner=rule.LearnerState(**sv["learner"]), key=jax.random.wrap_key_data(sv["key"]), **kw)
-  return State(tuple(datas), tuple(rs))
+    states = [jnp.concatenate([saved[c]["physics"] for c, _, _ in _slot_rows(plan, world, k)])
+              for k in range(len(world.spec.chains))]
+    physics.append(sim.from_chain_states(world, model, states))
+  states = []
+  for flat in flats:
+    dicts = []
+    for place in flat.places:
+      sv = saved[place.cohort]
+      d = {k: v for k, v in sv.items() if k not in ("physics", "key", "learner")}
+      d.update(key=jax.random.wrap_key_data(sv["key"]), learner=rule.LearnerState(**sv["learner"]))
+      dicts.append(d)
+    states.append(runs.from_cohorts(flat, dicts))
+  return State(tuple(physics), tuple(states))
 
 
-def _finals(plan, params, run_states) -> tuple:
-  """Per cohort (plug-in, Miller–Madow, null) recorded-data PI, (runs, robots) and
+def _finals(plan, seeds, saved) -> tuple:
+  """Per cohort the recorded-data PI, plug-in and Miller–Madow (runs, robots), and their nulls
   (runs, robots, null_shifts): one run at a time (lax.map), to bound memory."""
   m = plan.exp.metrics
   out = []
-  for c, (p, st) in enumerate(zip(params, run_states)):
-    n = st.record.shape[1] - 1
+  for seed, sv in zip(seeds, saved):
+    record = sv["record"]
+    n = record.shape[1] - 1
 
     def one(args):
       record, seed = args
-      plug, mm = M.recorded_pi(record, m.record_bins)
+      plug, mm = metrics.recorded_pi(record, m.record_bins)
       if m.null_shifts == 0:
-        return plug, mm, jnp.zeros(plug.shape + (0,), plug.dtype)
-      shifts = M.null_shifts(jax.random.fold_in(jax.random.key(seed), NULL_SALT), m.null_shifts, n)
-      return plug, mm, M.recorded_pi_null(record, m.record_bins, shifts)
+        none = jnp.zeros(plug.shape + (0,), plug.dtype)
+        return plug, mm, none, none
+      shifts = metrics.null_shifts(jax.random.fold_in(jax.random.key(seed), NULL_SALT), m.null_shifts, n)
+      return (plug, mm) + metrics.recorded_pi_null(record, m.record_bins, shifts)
 
-    out.append(jax.lax.map(one, (st.record, p.seed)))
+    out.append(jax.lax.map(one, (record, seed)))
   return tuple(out)
 
 

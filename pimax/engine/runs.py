@@ -1,15 +1,24 @@
-"""One run of a cohort: its state, its per-run values, and the pure parts of a control step.
+"""The runs of one program on one device, as flat batches: act, learn, log (docs/method.md §1-§5).
 
-Written for a single run; the program vmaps them over a cohort's runs. A control step is
-(docs/method.md §1-§5):
+A program advances several cohorts (1-2, 1-1, 3-6, ...). Written cohort by cohort, every
+control step would repeat the same small operations once per cohort (a PRNG split, a
+categorical draw, a learner update, a scatter per metric buffer), and on a CPU each small
+operation costs more in dispatch than in arithmetic. So a program's runs are laid out flat:
 
-  `act`    every controller samples its action from alpha[s] -> wheel commands at bin centres
-  (the physics of the run's world, in `pimax.engine.program`)
-  `learn`  sensors binned -> `rule.update` for every controller -> metrics
-  `log`    at the end of every log interval: intrinsic PI, coverage entropy, windows
+  runs         every run of the program's cohorts, cohort after cohort        (N,)
+  wheels       every wheel of every run, run after run, left before right     (W,)
+  robots       every robot of every run                                       (R,)
+  parts        the controllers, one batch per (control, bins): every split controller of
+               4 bins of 1-2, 3-6 and 5-10 is one batch, every combined one of 4 bins another
 
-A run whose world produced a NaN or a blow-up freezes at its last good state; the step is
-recorded in `failed_at`.
+and each step is a handful of batched operations per part and per axis, whatever the number
+of cohorts. Every number is computed as a cohort-by-cohort program would: the same
+`rule.update` for each controller, the same PRNG derivation for each run (split the run's key
+into (key, act, noise), the act key into one key per controller), the same metric updates.
+
+`Flat` is the static layout (NumPy index maps, built once per program); `RunState` the arrays
+that change; `to_cohorts` / `from_cohorts` convert to and from one dict of arrays per cohort
+(the checkpoint's and the results' format).
 """
 
 from __future__ import annotations
@@ -22,163 +31,378 @@ import numpy as np
 
 from pimax import config as cfg, maps, rule, schedules
 from pimax.engine import metrics as M
-from pimax.engine.plan import CohortSpec
-
-BLOWUP_QVEL = 1e4  # |qvel| beyond this (rad/s, m/s) is a physics blow-up
+from pimax.engine.plan import Plan, sizes as _sizes
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RunParams:
-  """The per-run values of a sweep (learning, sensor noise), batched over a cohort's runs."""
+  """The per-run values of a sweep (learning, sensor noise), one entry per flat run."""
 
-  schedule: jax.Array  # () int32 index into config.SCHEDULES
-  eta0: jax.Array  # () float32
-  eta_min: jax.Array  # () float32
-  k0: jax.Array  # () float32 (exact for k0 < 2^24)
-  floor: jax.Array  # () float32
-  sensor_noise: jax.Array  # () float32
-  seed: jax.Array  # () uint32
+  schedule: jax.Array  # (N,) int32 index into config.SCHEDULES
+  eta0: jax.Array  # (N,) float32
+  eta_min: jax.Array  # (N,) float32
+  k0: jax.Array  # (N,) float32 (exact for k0 < 2^24)
+  floor: jax.Array  # (N,) float32
+  sensor_noise: jax.Array  # (N,) float32
+  seed: jax.Array  # (N,) uint32
 
 
-def run_params(spec: CohortSpec) -> dict:
-  """Host (NumPy) RunParams fields of a cohort's padded runs."""
-  runs = spec.padded_runs
+@dataclasses.dataclass(frozen=True)
+class Part:
+  """The controllers of one (control, bins): one batch of learners."""
+
+  control: str
+  bins: int
+  n_states: int  # S = A: bins (split) or bins^2 (combined)
+  run: np.ndarray  # (K,) flat run of each controller
+  slot: np.ndarray  # (K,) the controller's index within its run
+  first: np.ndarray  # (K,) index within this part of its run's controller 0
+  wheels: np.ndarray  # (K, 1) its wheel (split) or (K, 2) its robot's left and right wheels (combined)
+
+
+@dataclasses.dataclass(frozen=True)
+class CohortPlace:
+  """Where one cohort's local runs sit in the flat layout."""
+
+  cohort: int  # index into plan.cohorts
+  runs: int  # its runs on this device
+  run_lo: int  # its first flat run
+  robot_lo: int  # its first flat robot
+  part: int  # the part holding its controllers
+  ctrl_lo: int  # its first controller in that part
+  n_ctrl: int
+  robots: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Flat:
+  """The static layout of one program's runs on one device."""
+
+  places: tuple  # CohortPlace per cohort of the program, in program order
+  parts: tuple  # Part
+  run_robots: np.ndarray  # (N,) robots of each run's chain
+  run_wheel_lo: np.ndarray  # (N,) first flat wheel of each run
+  run_centre: np.ndarray  # (N,) flat robot index of each run's centre robot (robot r // 2)
+  wheel_run: np.ndarray  # (W,) flat run of each wheel
+  wheel_index: np.ndarray  # (W,) the wheel's index within its run (0 .. 2r-1)
+  robot_run: np.ndarray  # (R,) flat run of each robot
+  command_order: np.ndarray  # (W,) the parts' wheel commands, concatenated, reordered into flat wheels
+  max_ctrl: int  # the most controllers of any run
+  max_wheels: int  # the most wheels of any run
+  noise: bool  # some run has sensor noise (else no noise is drawn)
+
+  @property
+  def runs(self) -> int:
+    return len(self.run_robots)
+
+  @property
+  def wheels(self) -> int:
+    return len(self.wheel_run)
+
+  @property
+  def robots(self) -> int:
+    return len(self.robot_run)
+
+
+def layout(plan: Plan, cohorts) -> Flat:
+  """The flat layout of ``cohorts`` (indices into plan.cohorts) on one device."""
+  places, part_keys, part_rows = [], [], []
+  run_robots, robot_run, wheel_run, wheel_index = [], [], [], []
+  n_run = n_robot = n_wheel = 0
+  wheel_lo = []
+  for c in cohorts:
+    spec = plan.cohorts[c]
+    n = spec.padded // plan.devices
+    key = (spec.control, spec.bins)
+    if key not in part_keys:
+      part_keys.append(key)
+      part_rows.append(dict(run=[], slot=[], first=[], wheels=[]))
+    k = part_keys.index(key)
+    rows = part_rows[k]
+    places.append(CohortPlace(cohort=c, runs=n, run_lo=n_run, robot_lo=n_robot, part=k, ctrl_lo=len(rows["run"]),
+                              n_ctrl=spec.n_ctrl, robots=spec.robots))
+    for j in range(n):
+      run = n_run + j
+      first = len(rows["run"])
+      w0 = n_wheel + 2 * spec.robots * j
+      for i in range(spec.n_ctrl):
+        rows["run"].append(run)
+        rows["slot"].append(i)
+        rows["first"].append(first)
+        rows["wheels"].append([w0 + i] if spec.control == "split" else [w0 + 2 * i, w0 + 2 * i + 1])
+      wheel_lo.append(w0)
+      run_robots.append(spec.robots)
+      robot_run += [run] * spec.robots
+      wheel_run += [run] * (2 * spec.robots)
+      wheel_index += list(range(2 * spec.robots))
+    n_run += n
+    n_robot += n * spec.robots
+    n_wheel += n * 2 * spec.robots
+  parts = []
+  for (control, bins), rows in zip(part_keys, part_rows):
+    parts.append(Part(control=control, bins=bins, n_states=bins if control == "split" else bins ** 2,
+                      run=np.asarray(rows["run"], np.int32), slot=np.asarray(rows["slot"], np.int32),
+                      first=np.asarray(rows["first"], np.int32), wheels=np.asarray(rows["wheels"], np.int32)))
+  # Each part commands the wheels of its controllers; concatenated, their order is the parts',
+  # and `command_order` puts every command on its wheel.
+  commanded = np.concatenate([p.wheels.reshape(-1) for p in parts])
+  order = np.empty(n_wheel, np.int32)
+  order[commanded] = np.arange(n_wheel)
+  run_robots = np.asarray(run_robots, np.int32)
+  robot_lo = np.concatenate([[0], np.cumsum(run_robots)[:-1]]).astype(np.int32)
+  noise = any(r.learning.sensor_noise > 0 for c in cohorts for r in plan.cohorts[c].runs)
+  return Flat(places=tuple(places), parts=tuple(parts), run_robots=run_robots,
+              run_wheel_lo=np.asarray(wheel_lo, np.int32), run_centre=robot_lo + run_robots // 2,
+              wheel_run=np.asarray(wheel_run, np.int32), wheel_index=np.asarray(wheel_index, np.int32),
+              robot_run=np.asarray(robot_run, np.int32), command_order=order,
+              max_ctrl=max(p.n_ctrl for p in places), max_wheels=2 * int(run_robots.max()), noise=noise)
+
+
+def run_params(plan: Plan, flat: Flat) -> dict:
+  """Host (NumPy) RunParams of every device's flat runs, device after device."""
+  runs = []
+  for d in range(plan.devices):
+    for place in flat.places:
+      spec = plan.cohorts[place.cohort]
+      runs += spec.padded_runs[d * place.runs:(d + 1) * place.runs]
   col = lambda f, dtype: np.asarray([f(r) for r in runs], dtype)
-  return dict(schedule=col(lambda r: schedules.index(r.learning["schedule"]), np.int32),
-              eta0=col(lambda r: r.learning["eta0"], np.float32),
-              eta_min=col(lambda r: r.learning["eta_min"], np.float32),
-              k0=col(lambda r: r.learning["k0"], np.float32),
-              floor=col(lambda r: r.learning["floor"], np.float32),
-              sensor_noise=col(lambda r: r.learning["sensor_noise"], np.float32),
+  return dict(schedule=col(lambda r: schedules.index(r.learning.schedule), np.int32),
+              eta0=col(lambda r: r.learning.eta0, np.float32),
+              eta_min=col(lambda r: r.learning.eta_min, np.float32),
+              k0=col(lambda r: r.learning.k0, np.float32),
+              floor=col(lambda r: r.learning.floor, np.float32),
+              sensor_noise=col(lambda r: r.learning.sensor_noise, np.float32),
               seed=col(lambda r: r.seed, np.uint32))
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RunState:
-  """Everything of one run that changes, but its physics (which lives in its world)."""
+  """Everything of a program's runs that changes, but their physics (which is the worlds')."""
 
-  learner: rule.LearnerState  # leading axis (C,) controllers
-  s: jax.Array  # (C,) int32 current sensor state per controller
-  key: jax.Array  # PRNG key
-  t: jax.Array  # () int32 control steps done
-  failed_at: jax.Array  # () int32 step of the first NaN / blow-up, -1 if none
-  pi_log: jax.Array  # (logs, C) float32 intrinsic PI per controller
-  cov_counts: jax.Array  # (G*G,) int32 visits of the centre robot per patch
-  cov_log: jax.Array  # (logs,) float32 coverage entropy
-  win_counts: jax.Array  # (G*G,) int32 visits within the current window
-  win_log: jax.Array  # (windows,) float32 windowed coverage entropy
-  traj_head: jax.Array  # (head, 2) float32 centre position, first traj_head steps
-  traj_tail: jax.Array  # (tail, 2) float32 centre position, last traj_tail steps
-  record: jax.Array  # (record, 2 r) uint8 record_bins-bin wheel sensors, last record_window steps
+  learner: tuple  # per part: rule.LearnerState, leading axis (K,) controllers
+  s: tuple  # per part: (K,) int32 current sensor state of each controller
+  pi_log: tuple  # per part: (K, logs) float32 intrinsic PI of each controller
+  key: jax.Array  # (N,) PRNG keys
+  t: jax.Array  # (N,) int32 control steps done
+  failed_at: jax.Array  # (N,) int32 step of the first NaN / blow-up, -1 if none
+  cov_counts: jax.Array  # (N, G*G) int32 visits of the centre robot per patch
+  cov_log: jax.Array  # (N, logs) float32 coverage entropy
+  win_counts: jax.Array  # (N, G*G) int32 visits within the current window
+  win_log: jax.Array  # (N, windows) float32 windowed coverage entropy
+  traj_head: jax.Array  # (N, head, 2) float32 centre position, first traj_head steps
+  traj_tail: jax.Array  # (N, tail, 2) float32 centre position, last traj_tail steps
+  record: jax.Array  # (R, record, 2) uint8 record_bins-bin wheel sensors per robot, last record_window steps
 
   def replace(self, **kw) -> "RunState":
     return dataclasses.replace(self, **kw)
 
 
-def states_of(spec: CohortSpec, wheel_bins):
-  """Per-wheel bins (2r,) -> controller states (C,)."""
-  if spec.control == "split":
-    return wheel_bins
-  return maps.joint_index(wheel_bins[0::2], wheel_bins[1::2], spec.bins)
+def _sensor_states(part: Part, wheel_bins):
+  """Per-wheel bins (W,) -> the part's controller states (K,)."""
+  if part.control == "split":
+    return wheel_bins[part.wheels[:, 0]]
+  return maps.joint_index(wheel_bins[part.wheels[:, 0]], wheel_bins[part.wheels[:, 1]], part.bins)
 
 
-def wheel_actions(spec: CohortSpec, a):
-  """Controller actions (C,) -> per-wheel bins (2r,)."""
-  if spec.control == "split":
-    return a
-  return jnp.stack(maps.split_index(a, spec.bins), axis=-1).reshape(-1)
+def _wheel_commands(part: Part, a):
+  """The part's actions (K,) -> the commands of the wheels it drives, (K * wheels per controller,)."""
+  if part.control == "split":
+    return M.bin_centre(a, part.bins)
+  return M.bin_centre(jnp.stack(maps.split_index(a, part.bins), axis=-1).reshape(-1), part.bins)
 
 
-def init(spec: CohortSpec, exp: cfg.Experiment, params: RunParams, sensors) -> RunState:
-  """A fresh run: uniform learners, its first sensor state from the world's first sensors."""
-  C, S = spec.n_ctrl, spec.n_states
-  g, z = exp.metrics.coverage_grid, spec.sizes
+def init(flat: Flat, exp: cfg.Experiment, params: RunParams, sensors) -> RunState:
+  """Fresh runs: uniform learners, the first sensor states from the worlds' first sensors (W,)."""
+  g, z = exp.metrics.coverage_grid, _sizes(exp)
+  n = flat.runs
+  wheel_bins = {}
+  learner, s, pi_log = [], [], []
+  for part in flat.parts:
+    if part.bins not in wheel_bins:
+      wheel_bins[part.bins] = M.bin_index(sensors, part.bins)
+    k = len(part.run)
+    learner.append(jax.vmap(lambda _: rule.init(part.n_states, part.n_states))(jnp.arange(k)))
+    s.append(_sensor_states(part, wheel_bins[part.bins]))
+    pi_log.append(jnp.full((k, z.logs), jnp.nan, jnp.float32))
   return RunState(
-      learner=jax.vmap(lambda _: rule.init(S, S))(jnp.arange(C)),
-      s=states_of(spec, M.bin_index(sensors, spec.bins)), key=jax.random.key(params.seed),
-      t=jnp.int32(0), failed_at=jnp.int32(-1),
-      pi_log=jnp.full((z.logs, C), jnp.nan, jnp.float32),
-      cov_counts=jnp.zeros((g * g,), jnp.int32), cov_log=jnp.full((z.logs,), jnp.nan, jnp.float32),
-      win_counts=jnp.zeros((g * g,), jnp.int32), win_log=jnp.full((z.windows,), jnp.nan, jnp.float32),
-      traj_head=jnp.full((z.head, 2), jnp.nan, jnp.float32),
-      traj_tail=jnp.full((z.tail, 2), jnp.nan, jnp.float32),
-      record=jnp.zeros((z.record, 2 * spec.robots), jnp.uint8),
-  )
+      learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), key=jax.vmap(jax.random.key)(params.seed),
+      t=jnp.zeros((n,), jnp.int32), failed_at=jnp.full((n,), -1, jnp.int32),
+      cov_counts=jnp.zeros((n, g * g), jnp.int32), cov_log=jnp.full((n, z.logs), jnp.nan, jnp.float32),
+      win_counts=jnp.zeros((n, g * g), jnp.int32), win_log=jnp.full((n, z.windows), jnp.nan, jnp.float32),
+      traj_head=jnp.full((n, z.head, 2), jnp.nan, jnp.float32),
+      traj_tail=jnp.full((n, z.tail, 2), jnp.nan, jnp.float32),
+      record=jnp.zeros((flat.robots, z.record, 2), jnp.uint8))
 
 
-def act(spec: CohortSpec, st: RunState):
-  """Every controller's action and the wheel commands. Returns (commands (2r,), carry)."""
-  key, k_act, k_noise = jax.random.split(st.key, 3)
-  a = jax.vmap(rule.act, in_axes=(0, 0, 0))(jax.random.split(k_act, spec.n_ctrl), st.learner, st.s)
-  return M.bin_centre(wheel_actions(spec, a), spec.bins), (a, key, k_noise)
+def act(flat: Flat, st: RunState):
+  """Every controller's action and every wheel's command. Returns (commands (W,), carry).
+
+  Per run, as a run alone would: its key splits into (next key, act key, noise key), the act
+  key into one key per controller (split is prefix-stable: the first C of max_ctrl keys are
+  the C keys a run of C controllers splits), and each controller draws from alpha[s].
+  """
+  keys = jax.vmap(lambda k: jax.random.split(k, 3))(st.key)
+  key, k_act, k_noise = keys[:, 0], keys[:, 1], keys[:, 2]
+  ctrl_keys = jax.vmap(lambda k: jax.random.split(k, flat.max_ctrl))(k_act)  # (N, max_ctrl)
+  actions, commands = [], []
+  for part, learner, s in zip(flat.parts, st.learner, st.s):
+    a = jax.vmap(rule.act)(ctrl_keys[part.run, part.slot], learner, s)
+    actions.append(a)
+    commands.append(_wheel_commands(part, a))
+  return jnp.concatenate(commands)[flat.command_order], (tuple(actions), key, k_noise)
 
 
 def world_bad(data):
-  """A NaN or a blow-up anywhere in one world (or MJX-Warp out of contact slots)."""
+  """A NaN or a blow-up anywhere in one MJX world (or MJX-Warp out of contact slots)."""
   from pimax.chain import step as chain_step
   return ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) &
            jnp.all(jnp.abs(data.qvel) < BLOWUP_QVEL)) | chain_step.overflowed(data)
 
 
-def learn(spec: CohortSpec, exp: cfg.Experiment, params: RunParams, st: RunState, sensors, pos, bad, carry):
-  """Everything after the physics: failure, learning, metrics. ``pos`` is the centre robot's
-  planar position, ``bad`` whether the run's world went bad this step.
+BLOWUP_QVEL = 1e4  # |qvel| beyond this (rad/s, m/s) is a physics blow-up
 
-  Returns (state, (sensors, actions)) and whether the run is failed (its world must freeze).
+
+def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sensors, centre, bad, carry):
+  """Everything after the physics: failure, learning, metrics. ``sensors`` (W,) are the wheel
+  sensors, ``centre`` (N, 2) each run's centre robot's planar position, ``bad`` (N,) whether
+  the run's world went bad this step.
+
+  Returns (state, (sensors, actions per part)) and which runs are failed (N,): their worlds
+  must freeze.
   """
-  m, steps, b, z = exp.metrics, exp.steps, spec.bins, spec.sizes
-  a, key, k_noise = carry
+  m, steps, z = exp.metrics, exp.steps, _sizes(exp)
+  actions, key, k_noise = carry
   failed = (st.failed_at >= 0) | bad
-  noisy = jnp.clip(sensors + params.sensor_noise * jax.random.normal(k_noise, sensors.shape), -1, 1)
-  sensors = jnp.where(params.sensor_noise > 0, noisy, sensors)
-  s_next = states_of(spec, M.bin_index(sensors, b))
-  if exp.learning.frozen:
-    learner = st.learner
-  else:
-    eta = schedules.eta(params.schedule, st.learner.n[0] + 1, params.eta0, params.eta_min, params.k0)
-    learner = jax.vmap(lambda l, s, a, t: rule.update(l, s, a, t, eta, params.floor))(st.learner, st.s, a, s_next)
-  keep = lambda new, old: jax.tree.map(lambda x, y: jnp.where(failed, y, x), new, old)
+  if flat.noise:
+    # A run draws normal(noise key, (2r,)); drawing max_wheels is prefix-stable.
+    noise = jax.vmap(lambda k: jax.random.normal(k, (flat.max_wheels,)))(k_noise)[flat.wheel_run, flat.wheel_index]
+    sd = params.sensor_noise[flat.wheel_run]
+    noisy = jnp.clip(sensors + sd * noise, -1, 1)
+    sensors = jnp.where(sd > 0, noisy, sensors)
+  wheel_bins = {}
+  learner, s = [], []
+  for part, l, s_now, a in zip(flat.parts, st.learner, st.s, actions):
+    if part.bins not in wheel_bins:
+      wheel_bins[part.bins] = M.bin_index(sensors, part.bins)
+    s_next = _sensor_states(part, wheel_bins[part.bins])
+    live = ~failed[part.run]
+    if exp.learning.frozen:
+      learner.append(l)
+    else:
+      r = part.run
+      # η from the count of the run's controller 0, as a run alone computes it.
+      eta = jax.vmap(schedules.eta)(params.schedule[r], l.n[part.first] + 1, params.eta0[r], params.eta_min[r],
+                                    params.k0[r])
+      learner.append(jax.vmap(rule.update)(l, s_now, a, s_next, eta, params.floor[r], live))
+    s.append(jnp.where(live, s_next, s_now))
   t = st.t
-  live = jnp.where(failed, 0, 1).astype(jnp.int32)
-  cell = M.coverage_cell(pos, spec.params.arena_side, m.coverage_grid)
+  live_run = jnp.where(failed, 0, 1).astype(jnp.int32)
+  cell = jax.vmap(lambda p: M.coverage_cell(p, _arena_side(exp), m.coverage_grid))(centre)
   tail_start = steps - z.tail * m.traj_every
   rec_start = steps - z.record
   head_i = t // m.traj_every
   in_head = (t % m.traj_every == 0) & (head_i < z.head) & ~failed
   tail_i = (t - tail_start) // m.traj_every
   in_tail = (t >= tail_start) & ((t - tail_start) % m.traj_every == 0) & ~failed
-  rec_i = t - rec_start
-  in_rec = (t >= rec_start) & ~failed
-  rec_row = M.bin_index(sensors, m.record_bins).astype(jnp.uint8)
+  rec_i = (t - rec_start)[flat.robot_run]
+  in_rec = ((t >= rec_start) & ~failed)[flat.robot_run]
+  rec_row = M.bin_index(sensors, m.record_bins).astype(jnp.uint8).reshape(flat.robots, 2)
 
   def put(buf, i, row, ok):
     i = jnp.clip(i, 0, buf.shape[0] - 1)
     return buf.at[i].set(jnp.where(ok, row, buf[i]))
 
+  rows = jnp.arange(flat.runs)
   new = st.replace(
-      learner=keep(learner, st.learner), s=keep(s_next, st.s),
-      key=key, t=t + 1, failed_at=jnp.where((st.failed_at < 0) & bad, t, st.failed_at),
-      cov_counts=st.cov_counts.at[cell].add(live), win_counts=st.win_counts.at[cell].add(live),
-      traj_head=put(st.traj_head, head_i, pos, in_head),
-      traj_tail=put(st.traj_tail, tail_i, pos, in_tail),
-      record=put(st.record, rec_i, rec_row, in_rec),
+      learner=tuple(learner), s=tuple(s), key=key, t=t + 1,
+      failed_at=jnp.where((st.failed_at < 0) & bad, t, st.failed_at),
+      cov_counts=st.cov_counts.at[rows, cell].add(live_run), win_counts=st.win_counts.at[rows, cell].add(live_run),
+      traj_head=jax.vmap(put)(st.traj_head, head_i, centre, in_head),
+      traj_tail=jax.vmap(put)(st.traj_tail, tail_i, centre, in_tail),
+      record=jax.vmap(put)(st.record, rec_i, rec_row, in_rec),
   )
-  return new, (sensors, a), failed
+  return new, (sensors, tuple(actions)), failed
 
 
-def log(spec: CohortSpec, exp: cfg.Experiment, st: RunState) -> RunState:
+def _arena_side(exp: cfg.Experiment) -> float:
+  return cfg.resolved_params(exp.physics_points()[0]).arena_side  # static: one value per experiment
+
+
+def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
   """The end of a log interval: intrinsic PI and coverage entropy; windows close here (the
   config checks coverage_window % log_every == 0)."""
-  m, z = exp.metrics, spec.sizes
+  m, z = exp.metrics, _sizes(exp)
   li = st.t // m.log_every - 1
   ok = st.failed_at < 0
-  pi = jax.vmap(rule.intrinsic_pi)(st.learner)
-  st = st.replace(pi_log=st.pi_log.at[li].set(jnp.where(ok, pi, jnp.nan)),
-                  cov_log=st.cov_log.at[li].set(jnp.where(ok, M.entropy_of_counts(st.cov_counts), jnp.nan)))
+  pi_log = []
+  for part, learner, log_k in zip(flat.parts, st.learner, st.pi_log):
+    pi = jax.vmap(rule.intrinsic_pi)(learner)
+    r = part.run
+    pi_log.append(jax.vmap(lambda row, i, v: row.at[i].set(v))(log_k, li[r], jnp.where(ok[r], pi, jnp.nan)))
+  h_cov = jax.vmap(M.entropy_of_counts)(st.cov_counts)
+  cov_log = jax.vmap(lambda row, i, v: row.at[i].set(v))(st.cov_log, li, jnp.where(ok, h_cov, jnp.nan))
   end = (st.t % m.coverage_window) == 0
   wi = jnp.clip(st.t // m.coverage_window - 1, 0, z.windows - 1)
-  h = M.entropy_of_counts(st.win_counts)
-  return st.replace(win_log=st.win_log.at[wi].set(jnp.where(end & ok, h, st.win_log[wi])),
-                    win_counts=jnp.where(end, 0, st.win_counts))
+  h = jax.vmap(M.entropy_of_counts)(st.win_counts)
+  win_log = jax.vmap(lambda row, i, v, e: row.at[i].set(jnp.where(e, v, row[i])))(st.win_log, wi, h, end & ok)
+  return st.replace(pi_log=tuple(pi_log), cov_log=cov_log, win_log=win_log,
+                    win_counts=jnp.where(end[:, None], 0, st.win_counts))
+
+
+# ----------------------------------------------------------------- per cohort (checkpoints, results)
+
+
+def to_cohorts(flat: Flat, st: RunState) -> list[dict]:
+  """Per cohort of the program a dict of its local runs' arrays, in the layout of a cohort
+  alone: learner fields (runs, C, ...), s (runs, C), key (runs,) keys, pi_log (runs, logs, C),
+  record (runs, record, 2 r), the run-level arrays (runs, ...)."""
+  out = []
+  for pl in flat.places:
+    runs, c_sl = slice(pl.run_lo, pl.run_lo + pl.runs), slice(pl.ctrl_lo, pl.ctrl_lo + pl.runs * pl.n_ctrl)
+    per_ctrl = lambda x: x[c_sl].reshape((pl.runs, pl.n_ctrl) + x.shape[1:])
+    rec = st.record[pl.robot_lo:pl.robot_lo + pl.runs * pl.robots]
+    rec = rec.reshape(pl.runs, pl.robots, -1, 2).transpose(0, 2, 1, 3).reshape(pl.runs, -1, 2 * pl.robots)
+    out.append(dict(
+        learner=jax.tree.map(per_ctrl, st.learner[pl.part]), s=per_ctrl(st.s[pl.part]),
+        pi_log=per_ctrl(st.pi_log[pl.part]).transpose(0, 2, 1), key=st.key[runs], t=st.t[runs],
+        failed_at=st.failed_at[runs], cov_counts=st.cov_counts[runs], cov_log=st.cov_log[runs],
+        win_counts=st.win_counts[runs], win_log=st.win_log[runs], traj_head=st.traj_head[runs],
+        traj_tail=st.traj_tail[runs], record=rec))
+  return out
+
+
+def from_cohorts(flat: Flat, cohorts: list[dict]) -> RunState:
+  """The inverse of `to_cohorts`."""
+  run_keys = ("key", "t", "failed_at", "cov_counts", "cov_log", "win_counts", "win_log", "traj_head", "traj_tail")
+  cat = lambda key: jnp.concatenate([d[key] for d in cohorts])
+  learner, s, pi_log = [], [], []
+  for k in range(len(flat.parts)):
+    mine = [(pl, d) for pl, d in zip(flat.places, cohorts) if pl.part == k]
+    flat_c = lambda x: x.reshape((-1,) + x.shape[2:])
+    learner.append(jax.tree.map(lambda *xs: jnp.concatenate([flat_c(x) for x in xs]),
+                                *[d["learner"] for _, d in mine]))
+    s.append(jnp.concatenate([flat_c(d["s"]) for _, d in mine]))
+    pi_log.append(jnp.concatenate([flat_c(d["pi_log"].transpose(0, 2, 1)) for _, d in mine]))
+  record = []
+  for pl, d in zip(flat.places, cohorts):
+    rec = d["record"].reshape(pl.runs, -1, pl.robots, 2).transpose(0, 2, 1, 3)
+    record.append(rec.reshape(pl.runs * pl.robots, -1, 2))
+  return RunState(learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), record=jnp.concatenate(record),
+                  **{k: cat(k) for k in run_keys})
+
+
+def streams_to_cohorts(flat: Flat, ys) -> list[tuple]:
+  """A chunk's per-step outputs (steps leading: sensors (T, W), actions per part (T, K),
+  positions (T, R, 2)) -> per cohort (sensors (runs, T, 2r), actions (runs, T, C),
+  positions (runs, T, r, 2))."""
+  sensors, actions, positions = ys
+  out = []
+  for pl in flat.places:
+    w0 = int(flat.run_wheel_lo[pl.run_lo])
+    sens = sensors[:, w0:w0 + pl.runs * 2 * pl.robots].reshape(-1, pl.runs, 2 * pl.robots)
+    act = actions[pl.part][:, pl.ctrl_lo:pl.ctrl_lo + pl.runs * pl.n_ctrl].reshape(-1, pl.runs, pl.n_ctrl)
+    pos = positions[:, pl.robot_lo:pl.robot_lo + pl.runs * pl.robots].reshape(-1, pl.runs, pl.robots, 2)
+    out.append(tuple(jnp.moveaxis(x, 0, 1) for x in (sens, act, pos)))
+  return out

@@ -1,4 +1,5 @@
-"""`pimax animate DIR`: a GIF of learned chains seen from above, from DIR's analysis run.
+"""`pimax animate DIR`: a GIF of learned chains seen from above, from DIR's analysis run
+(`--still T`: one frame, at T simulated seconds, as a PNG).
 
 The analysis run (`pimax analyze`) records every robot's planar position at every control
 step; each panel follows one configuration's first seed: discs for the robots, the links
@@ -12,26 +13,34 @@ import pathlib
 
 import numpy as np
 
-from pimax import results as R
+from pimax import results
 from pimax.report import figures
 
 
 def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 60.0, fps: int = 10,
-            frames: int = 150, view: float = 1.6) -> pathlib.Path:
+            frames: int = 150, view: float = 1.6, still: float | None = None) -> pathlib.Path:
   """Writes the GIF (default DIR/figures/chains.gif): ``seconds`` of simulated time in
-  ``frames`` frames, each panel ``view`` metres wide around its chain."""
-  res = R.load(d)
+  ``frames`` frames, each panel ``view`` metres wide around its chain; with ``still``, the one
+  frame at ``still`` simulated seconds as a PNG (default DIR/figures/chains.png)."""
+  res = results.load(d)
   analysis = res.analysis()
   if analysis is None:
-    raise R.NotResults(f"{d}: no analysis run; `pimax analyze {d}` records the robot positions first")
+    raise results.NotResults(f"{d}: no analysis run; `pimax analyze {d}` records the robot positions first")
   cohorts = [c for c in analysis.cohorts if "positions" in c.arrays()]
   if not cohorts:
-    raise R.NotResults(f"{d}/analysis: its runs kept no robot positions (made by an older pimax)")
-  if seconds <= 0 or fps < 1 or frames < 2:
-    raise ValueError(f"seconds={seconds}, fps={fps}, frames={frames}: must be > 0, >= 1 and >= 2")
+    raise results.NotResults(f"{d}/analysis: its runs kept no robot positions (made by an older pimax)")
+  for name, value, ok, allowed in (("--seconds", seconds, seconds > 0, "> 0"), ("--fps", fps, fps >= 1, ">= 1"),
+                                   ("frames", frames, frames >= 2, ">= 2")):
+    if not ok:
+      raise ValueError(f"{name} {value}: must be {allowed}")
   dt = analysis.control_dt
   pos = [c.arrays()["positions"][0] for c in cohorts]  # (steps, robots, 2) of the first seed
-  steps = min(min(len(p) for p in pos), max(2, int(round(seconds / dt))))
+  recorded = min(len(p) for p in pos)
+  if still is not None:
+    if not 0 <= still < recorded * dt:
+      raise ValueError(f"--still {still}: allowed are 0 <= T < {recorded * dt:g} s (the recorded analysis run)")
+    seconds = still + dt
+  steps = min(recorded, max(2, int(round(seconds / dt))))
   stride = max(1, steps // frames)
   idx = np.arange(0, steps, stride)
   phys = analysis.meta["physics"][0]
@@ -72,6 +81,14 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 6
                    f"orange: the centre robot and its path over the last {300 * dt:.0f} s")
     return []
 
+  if still is not None:
+    out = pathlib.Path(out) if out else res.dir / "figures" / "chains.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    idx = np.array([int(round(still / dt))])
+    draw(0)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
   out = pathlib.Path(out) if out else res.dir / "figures" / "chains.gif"
   out.parent.mkdir(parents=True, exist_ok=True)
   anim = animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)

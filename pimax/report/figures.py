@@ -1,4 +1,5 @@
-"""The report's figures, each from a `pimax.results.Results` (time axes from its control period).
+"""The report's figures, each from a `pimax.results.Results` or from explicit values (time axes
+from the control period). NumPy and matplotlib only: drawing a report imports no JAX.
 
 Every axis says what it shows and in which unit; every line a legend names.
 """
@@ -9,11 +10,20 @@ import math
 
 import numpy as np
 
-from pimax import maps, results as R
-from pimax.engine import metrics as M
+from pimax import results
 from pimax.report import stats
 
 MIN = 60.0
+
+
+def bin_centre(i, b: int):
+  """The value an action bin stands for: (2i+1)/b − 1 (docs/method.md §3)."""
+  return (2.0 * np.asarray(i) + 1.0) / b - 1.0
+
+
+def split_index(i, b: int):
+  """Joint index -> (left, right) bins: (i mod b, i div b) (docs/method.md §2)."""
+  return np.asarray(i) % b, np.asarray(i) // b
 
 
 def plt():
@@ -36,26 +46,22 @@ def _save(fig, path):
   plt().close(fig)
 
 
-def _minutes(res: R.Results, steps) -> np.ndarray:
+def _minutes(res: results.Results, steps) -> np.ndarray:
   return np.asarray(steps) * res.control_dt / MIN
 
 
-def intrinsic_pi(path, res: R.Results, pi_logs=None):
-  """Per cohort: intrinsic PI over simulated time, and below it the first 5 minutes where the
-  run is longer than 10."""
-  cohorts = res.cohorts
-  if pi_logs is None:
-    pi_logs = [c.arrays()["intrinsic_pi"] for c in cohorts]
-  log_every = res.exp.metrics.log_every
-  zoom = res.exp.steps * res.control_dt / MIN > 10
+def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, steps: int):
+  """Per cohort (`results.CohortInfo`, and its (runs, L, C) intrinsic-PI log): intrinsic PI over
+  simulated time, and below it the first 5 minutes where the run is longer than 10."""
+  zoom = steps * control_dt / MIN > 10
   rows_per = 2 if zoom else 1
   fig, axes, cols = _grid(len(cohorts), 4.3, 2.6 * rows_per + 0.4, rows_per=rows_per)
   for i, (c, pi) in enumerate(zip(cohorts, pi_logs)):
     panels = [axes[rows_per * (i // cols) + k][i % cols] for k in range(rows_per)]
-    t = _minutes(res, (np.arange(pi.shape[1]) + 1) * log_every)
+    t = (np.arange(pi.shape[1]) + 1) * log_every * control_dt / MIN
     mean = pi.mean(-1)  # (runs, L): mean over controllers
-    bound = math.log2(c.spec.n_states)
-    seed = int(c.spec.runs[0].seed)
+    bound = c.bound
+    seed = int(c.runs[0].seed)
     for ax, keep in zip(panels, (np.ones_like(t, bool), t <= 5.0)):
       for k in range(pi.shape[2]):
         ax.plot(t[keep], pi[0, keep, k], color="0.65", lw=0.6, label=f"each controller of seed {seed}" if k == 0 else None)
@@ -76,7 +82,7 @@ def intrinsic_pi(path, res: R.Results, pi_logs=None):
   _save(fig, path)
 
 
-def trajectories(path, res: R.Results):
+def trajectories(path, res: results.Results):
   """The centre robot's path of each cohort's first seed: the first and the last minutes kept."""
   side = res.meta["physics"][0]["arena_side"]
   m, steps = res.exp.metrics, res.exp.steps
@@ -97,7 +103,7 @@ def trajectories(path, res: R.Results):
   _save(fig, path)
 
 
-def coverage(path_total, path_window, res: R.Results):
+def coverage(path_total, path_window, res: results.Results):
   """Coverage entropy of the centre robot over time, and per window (moving mean)."""
   p = plt()
   bound = math.log2(res.exp.metrics.coverage_grid ** 2)
@@ -127,13 +133,13 @@ def coverage(path_total, path_window, res: R.Results):
 def _centres(c) -> list[str]:
   """Bin-centre labels of a controller's states: one wheel's velocity, or (left, right)."""
   b = c.spec.bins
-  one = [f"{M.bin_centre(k, b):+.2f}" for k in range(b)]
+  one = [f"{bin_centre(k, b):+.2f}" for k in range(b)]
   if c.spec.control == "split":
     return one
-  return [f"{one[l]}|{one[r]}" for r, l in (maps.split_index(s, b)[::-1] for s in range(b * b))]
+  return [f"{one[l]}|{one[r]}" for r, l in (split_index(s, b)[::-1] for s in range(b * b))]
 
 
-def policies(path, res: R.Results):
+def policies(path, res: results.Results):
   """Final policy alpha(a|s) and sensor distribution p(s) of each cohort's first controller."""
   p = plt()
   n = len(res.cohorts)
@@ -162,7 +168,7 @@ def policies(path, res: R.Results):
   _save(fig, path)
 
 
-def transients(path, analysis: R.Results, steps: int = 150):
+def transients(path, analysis: results.Results, steps: int = 150):
   """Commands and sensors of the centre robot's wheels in the analysis run (learning frozen)."""
   p = plt()
   n = len(analysis.cohorts)
@@ -175,8 +181,8 @@ def transients(path, analysis: R.Results, steps: int = 150):
     sens = z["sensors"][0, :steps, 2 * k:2 * k + 2]
     acts = z["actions"][0, :steps]
     b = c.spec.bins
-    wheel_bins = acts[:, 2 * k:2 * k + 2] if c.spec.control == "split" else np.stack(maps.split_index(acts[:, k], b), -1)
-    cmd = M.bin_centre(np.asarray(wheel_bins, float), b)
+    wheel_bins = acts[:, 2 * k:2 * k + 2] if c.spec.control == "split" else np.stack(split_index(acts[:, k], b), -1)
+    cmd = bin_centre(np.asarray(wheel_bins, float), b)
     t = np.arange(len(sens)) * dt
     w = dt / 2
     ax.bar(t - w / 2, cmd[:, 0], width=w, color="tab:blue", alpha=0.45, label="left command")
@@ -198,7 +204,7 @@ def sweep(path, rows, key: str, xlabel: str, log: bool = False):
     xs = sorted({float(r[key]) for r in sub})
     for ax, metric, ylabel in ((axes[0], "intrinsic_pi_final", "final intrinsic PI [bits]"),
                                (axes[1], "windowed_coverage_mean", "mean windowed coverage [bits]")):
-      ys = [R.finite([r for r in sub if float(r[key]) == x], metric) for x in xs]
+      ys = [results.finite([r for r in sub if float(r[key]) == x], metric) for x in xs]
       med = np.array([np.nanmedian(y) for y in ys])
       lo = np.array([np.nanpercentile(y, 25) for y in ys])
       hi = np.array([np.nanpercentile(y, 75) for y in ys])
@@ -211,15 +217,19 @@ def sweep(path, rows, key: str, xlabel: str, log: bool = False):
   _save(fig, path)
 
 
-def recorded_pi(path, res: R.Results):
-  """Recorded-data PI per configuration beside its null (the same estimator, pairing broken)."""
+def recorded_pi(path, res: results.Results):
+  """Recorded-data PI per configuration, each estimator beside its own null (the same estimator,
+  pairing broken)."""
   p = plt()
-  fig, ax = p.subplots(figsize=(1.2 * len(res.cohorts) + 4.5, 3.6), layout="constrained")
+  fig, ax = p.subplots(figsize=(1.6 * len(res.cohorts) + 4.5, 3.6), layout="constrained")
   x = np.arange(len(res.cohorts))
-  for off, key, colour, lab in ((-0.2, "recorded_pi", "tab:blue", "plug-in"),
-                                (0.0, "recorded_pi_mm", "tab:green", "Miller–Madow"),
-                                (0.2, "recorded_pi_null", "0.6", "null (pairing broken)")):
-    vals = [R.finite(c.rows, key) for c in res.cohorts]
+  for off, key, colour, lab in ((-0.3, "recorded_pi", "tab:blue", "plug-in"),
+                                (-0.1, "recorded_pi_null", "lightsteelblue", "plug-in null (pairing broken)"),
+                                (0.1, "recorded_pi_mm", "tab:green", "Miller–Madow"),
+                                (0.3, "recorded_pi_mm_null", "darkseagreen", "Miller–Madow null")):
+    vals = [results.finite(c.rows, key) for c in res.cohorts]
+    if not any(np.isfinite(v).any() for v in vals):
+      continue  # a directory written before the Miller–Madow null existed
     ax.bar(x + off, [np.nanmean(v) for v in vals], width=0.2, color=colour, label=lab,
            yerr=[stats.sd(v) for v in vals], capsize=2)
   ax.axhline(math.log2(res.exp.metrics.record_bins ** 2), color="tab:red", ls="--", lw=0.8,
@@ -234,7 +244,7 @@ def recorded_pi(path, res: R.Results):
 def seeds(path_hist, path_ci, rows):
   """The distribution of final intrinsic PI over seeds and the CI of its mean against seeds."""
   p = plt()
-  pi = R.finite(rows, "intrinsic_pi_final")
+  pi = results.finite(rows, "intrinsic_pi_final")
   pi = pi[np.isfinite(pi)]
   fig, ax = p.subplots(figsize=(5, 3.3), layout="constrained")
   ax.hist(pi, bins=30, color="0.4", label=f"{len(pi)} seeds")

@@ -10,22 +10,62 @@ DIR/report.md and DIR/findings.json.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import pathlib
 
 import numpy as np
 
-from pimax import results as R
+from pimax import results
 from pimax.report import figures, stats
 
 ALPHA = 0.05
 
 
-def _mean_pi(c: R.CohortResult):
-  """(first, final) logged intrinsic PI per run, the mean over its controllers."""
-  pi = c.arrays()["intrinsic_pi"].mean(-1)
-  return pi[:, 0], pi[:, -1]
+@dataclasses.dataclass(frozen=True)
+class Point:
+  """One configuration at one point of the experiment's sweep axes: a cohort's runs that share
+  every swept value. An experiment without sweeps has one point per cohort."""
+
+  cohort: results.CohortResult
+  values: tuple  # ((dotted key, value), ...) of the sweep axes
+  index: np.ndarray  # the runs' positions in the cohort's arrays (and rows)
+
+  @property
+  def rows(self) -> list:
+    return [self.cohort.rows[j] for j in self.index]
+
+  @property
+  def spec(self):
+    return self.cohort.spec
+
+  @property
+  def label(self) -> str:
+    return self.cohort.label + (f", {_values_text(self.values)}" if self.values else "")
+
+  def mean_pi(self):
+    """(first, final) logged intrinsic PI per run, the mean over its controllers."""
+    pi = self.cohort.arrays()["intrinsic_pi"][self.index].mean(-1)
+    return pi[:, 0], pi[:, -1]
+
+
+def _values_text(values) -> str:
+  """'torque_limit=0.003, servo_gain=0.002' for ((dotted key, value), ...)."""
+  return ", ".join(f"{k.split('.')[-1]}={v:g}" if isinstance(v, float) else f"{k.split('.')[-1]}={v}"
+                   for k, v in values)
+
+
+def points(res: results.Results) -> list[Point]:
+  """Every cohort at every point of the sweep axes, in cohort order, then point order."""
+  axes = list(res.swept)
+  out = []
+  for c in res.cohorts:
+    by: dict = {}
+    for j, row in enumerate(c.rows):
+      by.setdefault(tuple(row.get(k) for k in axes), []).append(j)
+    out += [Point(c, tuple(zip(axes, key)), np.asarray(idx)) for key, idx in by.items()]
+  return out
 
 
 def _finding(name, test, held, statistic=None, p_value=None, ci=None, summary="", **detail):
@@ -37,57 +77,65 @@ def _fmt_p(p) -> str:
   return "n/a" if p is None or not np.isfinite(p) else (f"{p:.2g}" if p >= 1e-4 else "< 1e-4")
 
 
-def findings(res: R.Results, incremental: R.Results | None = None) -> list[dict]:
+def findings(res: results.Results, incremental: results.Results | None = None) -> list[dict]:
+  """The findings of docs/method.md §6, per bins value and per point of the sweep axes (a
+  physics sweep is never pooled). An analysis run (learning frozen) is tested for exploration
+  only: the learning findings are about learning."""
   out = []
-  sfx = lambda b: "" if len(res.exp.bins) == 1 else f" (bins {b})"
-  for b in res.exp.bins:
-    cohorts = [c for c in res.cohorts if c.spec.bins == b]
-    # 1. The rule raises intrinsic PI in every configuration: final > first logged value over seeds.
-    tests = {c.label: stats.mann_whitney_greater(*_mean_pi(c)[::-1]) for c in cohorts}
-    worst = max(tests.items(), key=lambda kv: kv[1][1] if np.isfinite(kv[1][1]) else 1.0)
-    out.append(_finding(
-        f"1: the rule raises the intrinsic PI in every configuration{sfx(b)}",
-        f"one-sided Mann-Whitney U per configuration, final vs first logged PI over seeds; held if every p < {ALPHA}",
-        all(p < ALPHA for _, p in tests.values()), statistic=worst[1][0], p_value=worst[1][1],
-        summary=f"largest p {_fmt_p(worst[1][1])} ({worst[0]})", p_by_config={k: v[1] for k, v in tests.items()}))
-    # 2. 1-2 gets close to its bound.
-    single = res.cohort(1, "split", b)
-    if single is not None:
-      frac = R.finite(single.rows, "intrinsic_pi_final") / math.log2(b)
-      lo, hi = stats.bootstrap_ci(frac)
-      t, p = stats.t_greater(frac, 0.9)
+  learned = not res.exp.learning.frozen
+  pts = points(res)
+  keys = sorted({(p.spec.bins, p.values) for p in pts}, key=lambda k: [str(x) for x in k])
+  for b, values in keys:
+    here = [p for p in pts if p.spec.bins == b and p.values == values]
+    sfx = (f" (bins {b})" if len(res.exp.bins) > 1 else "") + (f" ({_values_text(values)})" if values else "")
+    find = lambda robots, control: next((p for p in here if (p.spec.robots, p.spec.control) == (robots, control)),
+                                        None)
+    if learned:
+      # 1. The rule raises intrinsic PI in every configuration: final > first logged value over seeds.
+      tests = {p.cohort.label: stats.mann_whitney_greater(*p.mean_pi()[::-1]) for p in here}
+      worst = max(tests.items(), key=lambda kv: kv[1][1] if np.isfinite(kv[1][1]) else 1.0)
       out.append(_finding(
-          f"2: the single robot with split control ({single.label}) gets close to its bound log2 {b}",
-          "mean final PI / bound over seeds: held if the lower end of its 95 % bootstrap CI >= 0.9 "
-          "(p: one-sided t test of mean > 0.9)", lo >= 0.9, statistic=float(np.nanmean(frac)), p_value=p,
-          ci=[lo, hi], summary=f"{np.nanmean(frac):.1%} of the bound, 95 % CI [{lo:.1%}, {hi:.1%}]"))
+          f"1: the rule raises the intrinsic PI in every configuration{sfx}",
+          f"one-sided Mann-Whitney U per configuration, final vs first logged PI over seeds; held if every p < "
+          f"{ALPHA}", all(p < ALPHA for _, p in tests.values()), statistic=worst[1][0], p_value=worst[1][1],
+          summary=f"largest p {_fmt_p(worst[1][1])} ({worst[0]})", p_by_config={k: v[1] for k, v in tests.items()}))
+      # 2. 1-2 gets close to its bound.
+      single = find(1, "split")
+      if single is not None:
+        frac = results.finite(single.rows, "intrinsic_pi_final") / math.log2(b)
+        lo, hi = stats.bootstrap_ci(frac)
+        t, p = stats.t_greater(frac, 0.9)
+        out.append(_finding(
+            f"2: the single robot with split control ({single.cohort.label}) gets close to its bound log2 {b}{sfx}",
+            "mean final PI / bound over seeds: held if the lower end of its 95 % bootstrap CI >= 0.9 "
+            "(p: one-sided t test of mean > 0.9)", lo >= 0.9, statistic=float(np.nanmean(frac)), p_value=p,
+            ci=[lo, hi], summary=f"{np.nanmean(frac):.1%} of the bound, 95 % CI [{lo:.1%}, {hi:.1%}]"))
     # 3. Split beats combined; longer split chains explore better than a single robot.
     pairs = [((r, "split"), (r, "combined")) for r in res.exp.robots]
     pairs += [((r, "split"), (1, "split")) for r in res.exp.robots if r > 1]
     for (ra, ca), (rb, cb) in pairs:
-      a, bb = res.cohort(ra, ca, b), res.cohort(rb, cb, b)
+      a, bb = find(ra, ca), find(rb, cb)
       if a is None or bb is None:
         continue
-      u, p = stats.mann_whitney_greater(R.finite(a.rows, "windowed_coverage_mean"),
-                                        R.finite(bb.rows, "windowed_coverage_mean"))
+      x, y = results.finite(a.rows, "windowed_coverage_mean"), results.finite(bb.rows, "windowed_coverage_mean")
+      u, p = stats.mann_whitney_greater(x, y)
       out.append(_finding(
-          f"3: {a.label} explores more than {bb.label} (windowed coverage entropy)",
+          f"3: {a.cohort.label} explores more than {bb.cohort.label} (windowed coverage entropy){sfx}",
           f"one-sided Mann-Whitney U over seeds; held if p < {ALPHA}", p < ALPHA, statistic=u, p_value=p,
-          summary=f"medians {np.nanmedian(R.finite(a.rows, 'windowed_coverage_mean')):.2f} vs "
-                  f"{np.nanmedian(R.finite(bb.rows, 'windowed_coverage_mean')):.2f} bits, p {_fmt_p(p)}"))
-  if incremental is not None:
+          summary=f"medians {np.nanmedian(x):.2f} vs {np.nanmedian(y):.2f} bits, p {_fmt_p(p)}"))
+  if incremental is not None and learned:
     out += _finding_4(res, incremental)
   return out
 
 
-def _finding_4(res: R.Results, inc: R.Results) -> list[dict]:
+def _finding_4(res: results.Results, inc: results.Results) -> list[dict]:
   """4: a combined controller seeded from two learned split ones hardly moves, with PI about
   twice the split value."""
   out = []
   for seeded in (c for c in inc.cohorts if c.spec.control == "combined"):
     b = seeded.spec.bins
     fresh, split = res.cohort(seeded.spec.robots, "combined", b), res.cohort(seeded.spec.robots, "split", b)
-    l2 = R.finite(seeded.rows, "l2_from_seed")
+    l2 = results.finite(seeded.rows, "l2_from_seed")
     moved = np.array([np.nan])
     if fresh is not None:
       a = fresh.arrays()["alpha"]  # (runs, C, S, A)
@@ -113,7 +161,7 @@ def _finding_4(res: R.Results, inc: R.Results) -> list[dict]:
   return out
 
 
-def upscaling(upscaled: R.Results, scratch: R.Results) -> list[dict]:
+def upscaling(upscaled: results.Results, scratch: results.Results) -> list[dict]:
   """Bin upscaling (proposed in the study, never run there): runs of 2b bins seeded from
   learned b-bin runs against 2b bins from scratch, at equal total control steps."""
   parent = upscaled.parent or {}
@@ -125,7 +173,7 @@ def upscaling(upscaled: R.Results, scratch: R.Results) -> list[dict]:
     total_up = (parent.get("step") or 0) + upscaled.exp.steps
     for key, what in (("intrinsic_pi_final", "final intrinsic PI"), ("recorded_pi_mm", "recorded PI (MM)"),
                       ("windowed_coverage_mean", "windowed coverage")):
-      x, y = R.finite(c.rows, key), R.finite(s.rows, key)
+      x, y = results.finite(c.rows, key), results.finite(s.rows, key)
       _, p_greater = stats.mann_whitney_greater(x, y)
       _, p_less = stats.mann_whitney_greater(y, x)
       p = min(1.0, 2 * min(p_greater, p_less))
@@ -138,40 +186,58 @@ def upscaling(upscaled: R.Results, scratch: R.Results) -> list[dict]:
   return out
 
 
-def table(res: R.Results) -> str:
-  """Final values per configuration, in the study's layout, over seeds."""
+def table(res: results.Results) -> str:
+  """Final values per configuration (and point of the sweep axes), in the study's layout, over
+  seeds. Each recorded-PI
+  estimate stands beside its own estimator's null (the pairing of X_t and X_t+1 broken); a
+  directory written before the Miller–Madow null existed shows it n/a."""
   rb = res.exp.metrics.record_bins
-  lines = ["| config | seeds | intrinsic PI [bits] | 95 % CI | % of bound | recorded PI [bits] | Miller-Madow | "
-           f"null | recorded − null | % of log2 {rb * rb} | windowed coverage [bits] |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
-  for c in res.cohorts:
-    pi, bound = R.finite(c.rows, "intrinsic_pi_final"), R.finite(c.rows, "intrinsic_pi_bound")
-    rec, mm, null = (R.finite(c.rows, k) for k in ("recorded_pi", "recorded_pi_mm", "recorded_pi_null"))
-    wc = R.finite(c.rows, "windowed_coverage_mean")
+  lines = ["| config | seeds | intrinsic PI [bits] | 95 % CI | % of bound | recorded PI, plug-in [bits] | its null | "
+           f"plug-in − null | recorded PI, Miller–Madow | its null | MM − null | % of log2 {rb * rb} | "
+           "windowed coverage [bits] |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+  for c in points(res):
+    pi, bound = results.finite(c.rows, "intrinsic_pi_final"), results.finite(c.rows, "intrinsic_pi_bound")
+    rec, null, mm, mm_null = (results.finite(c.rows, k) for k in ("recorded_pi", "recorded_pi_null", "recorded_pi_mm",
+                                                                 "recorded_pi_mm_null"))
+    wc = results.finite(c.rows, "windowed_coverage_mean")
     lo, hi = stats.bootstrap_ci(pi)
     lines.append(f"| {c.label} | {np.isfinite(pi).sum()} | {stats.mean_sd(pi)} | [{lo:.3f}, {hi:.3f}] | "
-                 f"{100 * np.nanmean(pi / bound):.1f} | {stats.mean_sd(rec)} | {stats.mean_sd(mm)} | "
-                 f"{stats.mean_sd(null)} | {stats.mean_sd(mm - null)} | {100 * np.nanmean(rec) / math.log2(rb * rb):.1f} | "
+                 f"{100 * np.nanmean(pi / bound):.1f} | {stats.mean_sd(rec)} | {stats.mean_sd(null)} | "
+                 f"{stats.mean_sd(rec - null)} | {stats.mean_sd(mm)} | {stats.mean_sd(mm_null)} | "
+                 f"{stats.mean_sd(mm - mm_null)} | {100 * np.nanmean(rec) / math.log2(rb * rb):.1f} | "
                  f"{stats.mean_sd(wc)} |")
   return "\n".join(lines)
 
 
-def _lags(res: R.Results) -> None:
+def _lags(res: results.Results) -> None:
   """Adds each row's wheel lag (from config.json's physics points) as a 'wheel_lag' column."""
   axes = res.exp.physics_axes()
   points = res.exp.physics_points()
   for r in res.rows:
     want = {k: r[f"physics.{k}"] for k in axes}
-    i = next(i for i, p in enumerate(points) if all(np.isclose(float(p[k]), float(v)) for k, v in want.items()))
+    i = next(i for i, p in enumerate(points) if all(np.isclose(float(dict(p)[k]), float(v)) for k, v in want.items()))
     r["wheel_lag"] = res.meta["physics"][i]["wheel_lag"]
+
+
+def _where(res: results.Results) -> str:
+  """Which simulator stepped the runs, on what (from config.json and timing.json)."""
+  layout = res.layout
+  if res.simulator == "mujoco":
+    seg = (res.timing or {}).get("segments", [{}])[0]
+    cpu = seg.get("machine", {}).get("cpu", {})
+    return (f"physics on MuJoCo C ({seg.get('threads', '?')} threads of a {cpu.get('model', 'CPU')}), "
+            f"learning on {layout['device_count']} {layout['backend']} device(s)")
+  return (f"physics on MJX ({layout['impl']}), {layout['backend']} × {layout['device_count']} "
+          f"({res.meta['software']['device']})")
 
 
 def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: pathlib.Path | None = None,
            scratch: pathlib.Path | None = None) -> dict:
-  res = R.load(d)
-  inc = R.load(incremental) if incremental else None
-  up = R.load(upscaled) if upscaled else None
-  scr = R.load(scratch) if scratch else None
+  res = results.load(d)
+  inc = results.load(incremental) if incremental else None
+  up = results.load(upscaled) if upscaled else None
+  scr = results.load(scratch) if scratch else None
   figs = res.dir / "figures"
   figs.mkdir(exist_ok=True)
   made = []
@@ -180,7 +246,8 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
     fn(*a)
     made.append(name)
 
-  fig("intrinsic_pi.png", figures.intrinsic_pi, figs / "intrinsic_pi.png", res)
+  fig("intrinsic_pi.png", figures.intrinsic_pi, figs / "intrinsic_pi.png", [c.spec for c in res.cohorts],
+      [c.arrays()["intrinsic_pi"] for c in res.cohorts], res.exp.metrics.log_every, res.control_dt, res.exp.steps)
   fig("trajectories.png", figures.trajectories, figs / "trajectories.png", res)
   figures.coverage(figs / "coverage_entropy.png", figs / "windowed_coverage.png", res)
   made += ["coverage_entropy.png", "windowed_coverage.png"]
@@ -211,12 +278,12 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   layout = res.layout
   md = [f"# {res.exp.name}: report", "",
         f"{len(res.rows)} runs, {steps:,} control steps each ({steps * dt / 3600:.2f} simulated hours at "
-        f"{dt:g} s per control step), layout {layout['backend']} × {layout['device_count']} ({layout['impl']}), "
-        f"{res.meta['software']['device']}. {sum(r['status'] == 'failed' for r in res.rows)} run(s) failed.", "",
+        f"{dt:g} s per control step), {_where(res)}. {sum(r['status'] == 'failed' for r in res.rows)} run(s) "
+        f"failed.", "",
         "## Final values (mean ± sd over seeds; CI: 95 % bootstrap of the mean)", "", table(res), "",
         "Recorded PI: plug-in and Miller–Madow I(X_t; X_t+1) per robot over the last "
-        f"{min(res.exp.metrics.record_window, steps):,} steps; null: the plug-in estimate with the pairing "
-        f"broken ({res.exp.metrics.null_shifts} circular shifts), i.e. the estimator's bias.", "",
+        f"{min(res.exp.metrics.record_window, steps):,} steps; each beside its null: the same estimator with the "
+        f"pairing broken ({res.exp.metrics.null_shifts} circular shifts), i.e. that estimator's bias.", "",
         "## Findings", "", "| finding | test | held | result | p |", "|---|---|---|---|---|"]
   for f in found:
     md.append(f"| {f['finding']} | {f['test']} | {'**held**' if f['held'] else 'not held'} | {f['summary']} | "

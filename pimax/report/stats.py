@@ -47,17 +47,6 @@ def t_greater(x, value: float) -> tuple[float, float]:
   return float(res.statistic), float(res.pvalue)
 
 
-def tost(x, y, margin: float) -> tuple[float, float]:
-  """Two one-sided Welch t tests that mean(x) - mean(y) lies within ±margin (equivalence).
-  Returns (the difference of the means, p): equivalent at level a if p < a."""
-  x, y = _finite(x), _finite(y)
-  if len(x) < 2 or len(y) < 2:
-    return math.nan, math.nan
-  lower = scipy.stats.ttest_ind(x + margin, y, equal_var=False, alternative="greater").pvalue
-  upper = scipy.stats.ttest_ind(x - margin, y, equal_var=False, alternative="less").pvalue
-  return float(x.mean() - y.mean()), float(max(lower, upper))
-
-
 def tost_one(x, low: float, high: float) -> tuple[float, float]:
   """Two one-sided one-sample t tests that mean(x) lies within [low, high]: (mean, p)."""
   x = _finite(x)

@@ -1,6 +1,11 @@
-"""The physics of one group: its MJX world, batched over the group's worlds.
+"""MJX as the simulator: a group's worlds are one batched MJX world on the JAX devices.
 
-`build(plan, group, mesh)` does the static work once — the MuJoCo model of the world (one
+The simulator interface (the same functions in `sim_mujoco`): `build(plan, group, mesh,
+threads)` -> `World`; per device, inside the program: `init_data`, `first_sensors`, `advance`
+(every group of a program one control step further under wheel commands, returning sensors,
+robot positions and which worlds went bad), `freeze`, `chain_states` / `from_chain_states`.
+
+`build` does the static work once — the MuJoCo model of the world (one
 chain per slot), its MJX model with the fields that differ between a swept cohort's runs
 stacked per world, the one-world step, MJX-Warp's slot sizes, and the maps between the
 world's integration state and each slot's chain state — and returns a frozen `World`.
@@ -23,14 +28,13 @@ from mujoco import mjx
 
 from pimax.chain import model as chain_model, step as chain_step
 from pimax.chain.params import centre_index
-from pimax.engine import sharding
+from pimax.engine import runs, sharding
 from pimax.engine.plan import GroupSpec, Plan
 
 
 @dataclasses.dataclass(frozen=True)
 class World:
   spec: GroupSpec
-  impl: str
   mj_model: Any  # mujoco.MjModel of the world (its first physics point)
   model: Any  # mjx.Model, global arrays; leaves that differ between worlds are stacked (W, ...)
   model_axes: Any  # per leaf: 0 (stacked) or None (shared)
@@ -47,7 +51,8 @@ class World:
   #             for one device's worlds)
 
 
-def build(plan: Plan, group: GroupSpec, mesh) -> World:
+def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> World:
+  """The group's MJX world (``threads`` is MuJoCo C's and unused here)."""
   chains, impl = group.chains, plan.impl
   cohort = plan.cohorts[group.slots[0][0]]
   if group.swept:
@@ -57,7 +62,10 @@ def build(plan: Plan, group: GroupSpec, mesh) -> World:
   mj_models = [chain_model.build(chains, p) for p in points]
   # One MJX model per distinct physics point; leaves that differ between points are
   # stacked per world (gathered by point), the others shared.
-  mx = [chain_step.put_model(m, impl=impl, deterministic=plan.exp.warp_deterministic) for m in mj_models]
+  if impl == "warp":
+    from pimax.chain import mjx_warp
+    mjx_warp.configure(plan.exp.warp_deterministic)
+  mx = [chain_step.put_model(m, impl=impl) for m in mj_models]
   flat = [jax.tree.flatten(x) for x in mx]
   treedef = flat[0][1]
   leaves, axes = [], []
@@ -81,20 +89,20 @@ def build(plan: Plan, group: GroupSpec, mesh) -> World:
     maps.append(chain_step.state_map(mj_models[0], chains, k, group.params))
   sizes = (chain_step.state_size(mj_models[0]),) + tuple(len(m) for m in maps)
   local_batch = group.batch // plan.devices
-  return World(spec=group, impl=impl, mj_model=mj_models[0], model=model,
+  return World(spec=group, mj_model=mj_models[0], model=model,
                model_axes=jax.tree.unflatten(treedef, axes),
                model_specs=jax.tree.unflatten(treedef, [P("runs") if a == 0 else P() for a in axes]),
-               step=make_world_step(mj_models[0], chains, group.params, idx, plan.exp.warp_graph),
+               step=make_world_step(mj_models[0], chains, group.params, idx),
                wheel_cols=tuple(wheel_cols), centre_rows=tuple(centre_rows), robot_rows=tuple(robot_rows),
                state_maps=tuple(maps), state_sizes=sizes, local_batch=local_batch,
                wheels=tuple(a for i in idx for a in i.wheel_qvel),
                data0=chain_step.make_data(mj_models[0], mx[0], group.n_robots, local_batch))
 
 
-def make_world_step(mj_model, chains, params, idx, warp_graph: bool = True):
+def make_world_step(mj_model, chains, params, idx):
   """chain.step.make_step, returning every robot's planar position (R, 2) instead of only the
   centres' (the analysis run keeps them all)."""
-  base = chain_step.make_step(mj_model, chains, params, warp_graph)
+  base = chain_step.make_step(mj_model, chains, params)
   bodies = jnp.asarray([b for i in idx for b in i.robot_body])
 
   def step(mm, data, actions):
@@ -105,6 +113,22 @@ def make_world_step(mj_model, chains, params, idx, warp_graph: bool = True):
 
 
 # --------------------------------------------------------------------- local (per device)
+
+
+def advance(worlds, models, datas, commands, frozen):
+  """Each group's worlds one control step further: (datas, sensors (W, 2R), positions
+  (W, R, 2), bad (W,)) per group. ``frozen`` worlds step too; the caller keeps their old data."""
+  out = [], [], [], []
+  for world, model, data, cmd in zip(worlds, models, datas, commands):
+    d, sens, pos = jax.vmap(world.step, in_axes=(world.model_axes, 0, 0))(model, data, cmd)
+    for acc, x in zip(out, (d, sens, pos, jax.vmap(runs.world_bad)(d))):
+      acc.append(x)
+  return tuple(tuple(x) for x in out)
+
+
+def freeze(world: World, failed, new, old):
+  """``old`` data where ``failed`` (W,), else ``new``."""
+  return jax.vmap(lambda f, n, o: n.where(f, o))(failed, new, old)
 
 
 def init_data(world: World, model):

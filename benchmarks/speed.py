@@ -1,0 +1,216 @@
+"""The engine's speed in the figures a researcher plans with, on the machine it runs on.
+
+Not a test. One JSON per call (results/bench/speed_<machine>.json, never merged into), with the
+command, the git commit, the CPU (model, cores, caches, flags), the threads, versions and date:
+
+  default_run_wall_s          `pimax run configs/default.toml` as a user types it: the process from
+                              start to exit (imports, compilation, the run, the results)
+  single_run_wall_s           one 5-10 run at 10^6 control steps, one thread: build + compile + first
+                              chunk measured, then chunks, projected to 10^6 steps with its checkpoints
+  paper_grid_wall_s           configs/paper.toml (96 runs) at 10^6 steps, all threads, projected the same way
+  paper_grid_physics_only_s   the same runs' MuJoCo C physics alone (the engine's Batches stepped
+                              without learning), projected to 10^6 steps
+  learning_us_per_step        the grid's act + learn + metrics per control step, without physics
+  threads, simulator
+and, on a host with a GPU (MJX-Warp installed), in the same call:
+  mjx_warp_grid_wall_s        the grid on MJX-Warp (fuse auto: one world), projected the same way
+  paper_grid_vs_mjx_warp      mjx_warp_grid_wall_s / paper_grid_wall_s
+  crossover                   per chain length (1, 3, 5 robots) and batch, µs per control step of the
+                              whole engine on each simulator, and the robots per control step where
+                              MJX-Warp becomes the faster (log-interpolated between measured batches)
+
+  python benchmarks/speed.py                       # CPU figures
+  python benchmarks/speed.py --gpu                 # and the GPU sections (a GPU host)
+  python benchmarks/speed.py --sections single_run,paper_grid --threads 16
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import common  # noqa: E402
+
+SMALL_METRICS = ["metrics.record_window=1000", "metrics.traj_head=100", "metrics.traj_tail=100",
+                 "metrics.null_shifts=2"]
+
+
+def engine_rate(exp, threads: int | None, chunks: int = 3, save: bool = True) -> dict:
+  """Build + compile + first chunk, the median of ``chunks`` timed chunks, one orbax save; and
+  the experiment's wall time at its full length projected from them."""
+  import jax
+  from pimax.engine import api, checkpoint, program
+  t0 = time.perf_counter()
+  plan = api.make_plan(exp)
+  engine = program.build(plan, threads=threads)
+  state, _ = engine.advance(engine.init())
+  jax.block_until_ready([s.t for s in state.runs])
+  first = time.perf_counter() - t0
+  times = []
+  for _ in range(chunks):
+    t1 = time.perf_counter()
+    state, _ = engine.advance(state)
+    jax.block_until_ready([s.t for s in state.runs])
+    times.append(time.perf_counter() - t1)
+  per_step = float(np.median(times)) / exp.chunk
+  save_s = 0.0
+  if save:
+    with tempfile.TemporaryDirectory(prefix="pimax-speed-") as d:
+      mngr = checkpoint.manager(pathlib.Path(d))
+      t1 = time.perf_counter()
+      checkpoint.save(mngr, exp.chunk, engine, state)
+      mngr.wait_until_finished()
+      save_s = time.perf_counter() - t1
+      mngr.close()
+  saves = exp.steps // exp.checkpoint_every
+  return dict(runs=len(plan.runs), simulator=plan.simulator, impl=plan.impl, fuse=plan.fuse, chunk=exp.chunk,
+              compile_and_first_chunk_s=first, chunk_s=times, us_per_control_step=per_step * 1e6,
+              checkpoint_save_s=save_s, checkpoints=saves, steps=exp.steps,
+              projected_wall_s=first + per_step * (exp.steps - exp.chunk) + saves * save_s,
+              basis=f"measured: build + compile + first chunk, the median of {chunks} chunks of {exp.chunk} steps, "
+                    f"one checkpoint save; projected: x the remaining {exp.steps - exp.chunk:,} steps + {saves} saves")
+
+
+def physics_only(exp, threads: int | None, steps: int = 200) -> float:
+  """µs per control step of the experiment's MuJoCo C Batches stepped alone."""
+  from pimax.engine import api, program
+  engine = program.build(api.make_plan(exp), threads=threads)
+  batches = [(b, w.host.substeps) for w in engine.worlds for b in w.host.batches.values()]
+  for b, n in batches:
+    b.step(None, nstep=n)
+  t0 = time.perf_counter()
+  for _ in range(steps):
+    for b, n in batches:
+      b.step(None, nstep=n)
+  return (time.perf_counter() - t0) / steps * 1e6
+
+
+def load(path: str, sets: list[str]):
+  from pimax import config
+  return config.load(common.ROOT / path, sets)
+
+
+def default_run(threads: int | None) -> dict:
+  with tempfile.TemporaryDirectory(prefix="pimax-speed-") as d:
+    cmd = [sys.executable, "-m", "pimax.cli", "run", "configs/default.toml", "--out", f"{d}/default", "--quiet"]
+    if threads:
+      cmd += ["--threads", str(threads)]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=common.ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode:
+      sys.exit(proc.stdout + proc.stderr)
+    timing = json.loads((pathlib.Path(d) / "default" / "timing.json").read_text())
+  seg = timing["segments"][0]
+  return dict(default_run_wall_s=wall, run_wall_s_from_timing=seg["wall_s"],
+              compile_and_first_chunk_s=seg["compile_and_first_chunk_s"], command=" ".join(cmd[2:4] + cmd[4:5]))
+
+
+def crossover(threads: int | None, batches: list[int], robots: list[int], chunk: int) -> dict:
+  """Per chain length, µs per control step of the whole engine (split control, small metric
+  windows) on MuJoCo C and on MJX-Warp, and where MJX-Warp becomes faster."""
+  out = {}
+  for r in robots:
+    rows = []
+    for b in batches:
+      sets = [f"robots=[{r}]", 'control=["split"]', f"seeds={b}", f"chunk={chunk}", f"steps={4 * chunk}",
+              f"checkpoint_every={4 * chunk}", "keep_period=0"] + SMALL_METRICS
+      row = dict(batch=b, robots_per_step=r * b)
+      for sim in ("mujoco", "mjx"):
+        exp = load("configs/paper.toml", sets + [f'simulator="{sim}"'])
+        rate = engine_rate(exp, threads, chunks=2, save=False)
+        row[f"{sim}_us_per_control_step"] = rate["us_per_control_step"]
+        row[f"{sim}_compile_and_first_chunk_s"] = rate["compile_and_first_chunk_s"]
+      rows.append(row)
+      print("crossover", r, b, {k: round(v) for k, v in row.items() if k.endswith("step")}, flush=True)
+    ratio = np.array([x["mujoco_us_per_control_step"] / x["mjx_us_per_control_step"] for x in rows])
+    at = None
+    for i in range(1, len(rows)):
+      if ratio[i - 1] < 1 <= ratio[i]:  # log-linear between the two batches around the crossing
+        f = np.log(ratio[i - 1]) / (np.log(ratio[i - 1]) - np.log(ratio[i]))
+        at = float(np.exp(np.log(rows[i - 1]["robots_per_step"]) +
+                          f * (np.log(rows[i]["robots_per_step"]) - np.log(rows[i - 1]["robots_per_step"]))))
+    if at is None and len(ratio) and ratio[0] >= 1:
+      at = f"MJX-Warp faster already at {rows[0]['robots_per_step']} robots per step"
+    out[str(r)] = dict(rows=rows, crossover_robots_per_step=at)
+  return out
+
+
+def main():
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--sections", default="default_run,single_run,paper_grid")
+  ap.add_argument("--gpu", action="store_true", help="also the MJX-Warp grid and the crossover (a GPU host)")
+  ap.add_argument("--threads", type=int, default=None, help="MuJoCo C threads (default: every core)")
+  ap.add_argument("--chunk", type=int, default=200, help="control steps per timed chunk")
+  ap.add_argument("--batches", default="32,256,1024,4096,16384")
+  ap.add_argument("--robots", default="1,3,5")
+  ap.add_argument("--out", type=pathlib.Path, default=None)
+  args = ap.parse_args()
+  from pimax.engine import sim_mujoco
+  threads = args.threads or sim_mujoco.default_threads()
+  res = dict(common.provenance(), threads=threads, simulator="mujoco")
+  sections = args.sections.split(",")
+  cpu = res["machine"]["cpu"]["model"].replace("(R)", "").replace(" ", "_").replace("/", "_")
+  out = common.new_path(args.out or common.ROOT / "results" / "bench" / f"speed_{cpu}_{threads}t.json")
+
+  def save():  # after every section: a call cut short keeps what it measured
+    out.write_text(json.dumps(res, indent=2) + "\n")
+  grid_sets = [f"chunk={args.chunk}", f"steps={4 * args.chunk}", f"checkpoint_every={4 * args.chunk}", "keep_period=0"]
+
+  def project(rate, path, sets):
+    """A rate measured on a short experiment, projected to the file's own length and saves."""
+    full = load(path, sets)
+    saves = full.steps // full.checkpoint_every
+    return (rate["compile_and_first_chunk_s"] + rate["us_per_control_step"] * 1e-6 * (full.steps - rate["chunk"])
+            + saves * rate["checkpoint_save_s"])
+
+  if "default_run" in sections:
+    res["default_run"] = default_run(args.threads)
+    res["default_run_wall_s"] = res["default_run"]["default_run_wall_s"]
+    print("default_run_wall_s", round(res["default_run_wall_s"], 1), flush=True)
+    save()
+  if "single_run" in sections:
+    sets = ['robots=[5]', 'control=["split"]', "seeds=1"]
+    rate = engine_rate(load("configs/paper.toml", sets + grid_sets), 1)
+    res["single_run"] = dict(rate, threads=1)
+    res["single_run_wall_s"] = project(rate, "configs/paper.toml", sets)
+    print("single_run_wall_s", round(res["single_run_wall_s"]), flush=True)
+    save()
+  if "paper_grid" in sections:
+    exp = load("configs/paper.toml", grid_sets)
+    rate = engine_rate(exp, threads)
+    res["paper_grid"] = rate
+    res["paper_grid_wall_s"] = project(rate, "configs/paper.toml", [])
+    phys = physics_only(exp, threads)
+    res["paper_grid_physics_only_s"] = phys * 1e-6 * 1e6
+    res["paper_grid_physics_us_per_step"] = phys
+    print("paper_grid_wall_s", round(res["paper_grid_wall_s"]), "physics only", round(res["paper_grid_physics_only_s"]),
+          flush=True)
+    save()
+  if args.gpu:
+    exp = load("configs/paper.toml", grid_sets + ['simulator="mjx"'])
+    rate = engine_rate(exp, threads)
+    res["mjx_warp_grid"] = rate
+    res["mjx_warp_grid_wall_s"] = project(rate, "configs/paper.toml", [])
+    if "paper_grid_wall_s" in res:
+      res["paper_grid_vs_mjx_warp"] = res["mjx_warp_grid_wall_s"] / res["paper_grid_wall_s"]
+    print("mjx_warp_grid_wall_s", round(res["mjx_warp_grid_wall_s"]), "ratio", res.get("paper_grid_vs_mjx_warp"),
+          flush=True)
+    save()
+    res["crossover"] = crossover(threads, [int(x) for x in args.batches.split(",")],
+                                 [int(x) for x in args.robots.split(",")], args.chunk // 2)
+  save()
+  print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+  main()

@@ -1,0 +1,213 @@
+"""MuJoCo's C engine as the simulator: each group's worlds are the simulations of one
+`mujoco.batch.Batch` per device, stepped on the host's CPU threads.
+
+The same interface as `sim_mjx`: `build(plan, group, mesh, threads)` -> `World`; per device,
+inside the program: `init_data`, `first_sensors`, `advance`, `freeze`, `chain_states` /
+`from_chain_states`.
+
+A group's physics state is its worlds' integration-state rows (`mjSTATE_INTEGRATION`: time,
+qpos, qvel, the solver's warm start, ctrl, applied forces; float64), carried through the
+program as pairs of uint32 words (JAX holds no float64 without x64), so that the program stays
+a pure function of its state: a control step hands every group's rows and wheel commands to
+one `jax.pure_callback`, which loads them into the Batches, steps the worlds that are not
+frozen by `substeps` calls of mj_step, and returns the new rows, the wheel sensors, the
+robots' positions and which worlds went bad. A Batch is bit-identical to a serial mj_step
+loop at any thread count, so no number of a run depends on `threads`; a checkpoint holds the
+rows, so a resume continues bit for bit, on any thread count.
+
+Failure: MuJoCo resets a simulation whose state went bad (a NaN, a huge acceleration) to the
+model's defaults, saying so only in `Batch.warning`; with `mjDSBL_AUTORESET` the bad state
+stays, and a world is bad after a step when its state holds a NaN or a |qvel| above
+`runs.BLOWUP_QVEL`, when it raised a MuJoCo warning, or when MuJoCo raised an error in it. The
+program then freezes it at its last good rows, as it does an MJX world.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec as P
+from jax.experimental.buffer_callback import buffer_callback
+from mujoco import batch as mj_batch
+
+from pimax.chain import model as chain_model, step as chain_step
+from pimax.chain.params import centre_index
+from pimax.engine import runs, sharding
+from pimax.engine.plan import GroupSpec, Plan
+
+
+@dataclasses.dataclass(frozen=True)
+class Host:
+  """What the callback steps: per device of this process (by mesh position), its Batch and
+  the wheel top speed of each of its simulations."""
+
+  batches: dict  # mesh position -> mujoco.batch.Batch
+  v_max: dict  # mesh position -> (worlds,) float64
+  wheel_dofs: np.ndarray  # (2 R,) qvel addresses of the world's wheels, in chain and robot order
+  bodies: np.ndarray  # (R,) body ids of the world's robots, in chain and robot order
+  substeps: int
+
+
+@dataclasses.dataclass(frozen=True)
+class World:
+  spec: GroupSpec
+  mj_model: Any  # mujoco.MjModel of the world (its first physics point)
+  model: Any  # dict(rows0 (W, 2 nstate) uint32, sensors0 (W, 2 R) float32): global arrays of the fresh worlds
+  model_specs: Any  # P("runs") per entry of model
+  wheel_cols: tuple  # per slot, the slice of the world's sensor vector that is its chain's
+  centre_rows: tuple  # per slot, the index of its chain's centre robot among the world's robots
+  robot_rows: tuple  # per slot, the slice of the world's robots that is its chain
+  state_maps: tuple  # per slot, world integration state -> chain state indices (np.int64)
+  state_sizes: tuple  # (world, per slot chain) integration state sizes
+  local_batch: int  # worlds per device
+  host: Host
+
+
+def default_threads() -> int:
+  """Every core this process may run on."""
+  return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def c_model(chains, params) -> mujoco.MjModel:
+  """The world's MuJoCo model as the Batch steps it: MuJoCo's automatic reset of a bad state is
+  off (`mjDSBL_AUTORESET`), so that a blow-up is seen and frozen instead of silently undone."""
+  m = chain_model.build(chains, params)
+  m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+  return m
+
+
+def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> World:
+  chains = group.chains
+  cohort = plan.cohorts[group.slots[0][0]]
+  if group.swept:
+    points, point_of = cohort.points, np.asarray(cohort.point_of)
+  else:
+    points, point_of = (group.params,), np.zeros(group.batch, np.int64)
+  models = [c_model(chains, p) for p in points]
+  local = group.batch // plan.devices
+  positions = [i for i, d in enumerate(mesh.devices.flat) if d.process_index == jax.process_index()]
+  per_device = max(1, (threads or default_threads()) // len(positions))
+  batches, v_max, rows0 = {}, {}, np.zeros((group.batch, mujoco.mj_stateSize(models[0], chain_step.STATE_SPEC)))
+  for i in positions:
+    sims = point_of[i * local:(i + 1) * local]
+    b = mj_batch.Batch(models[0], local, per_device, persistent=True)
+    if group.swept:
+      b.set_models([models[k] for k in sims])
+    b.bind("xpos")  # an output is copied out only by calls after it is bound: before the first step
+    b.reset()
+    batches[i] = b
+    v_max[i] = np.asarray([points[k].v_max for k in sims], np.float64)
+    rows0[i * local:(i + 1) * local] = b.state
+  idx = chain_step.chain_indices(models[0], chains)
+  host = Host(batches=batches, v_max=v_max, wheel_dofs=np.asarray([a for i in idx for a in i.wheel_qvel]),
+              bodies=np.asarray([b for i in idx for b in i.robot_body]), substeps=group.params.substeps)
+  wheel_cols, centre_rows, robot_rows, maps = [], [], [], []
+  w0 = r0 = 0
+  for k, n in enumerate(chains):
+    wheel_cols.append((w0, w0 + 2 * n))
+    robot_rows.append((r0, r0 + n))
+    centre_rows.append(r0 + centre_index(n))
+    w0, r0 = w0 + 2 * n, r0 + n
+    maps.append(chain_step.state_map(models[0], chains, k, group.params))
+  shard = NamedSharding(mesh, P("runs"))
+  sensors0 = np.zeros((group.batch, 2 * group.n_robots), np.float32)  # a fresh world is at rest
+  model = dict(rows0=sharding.put_global(rows0.view(np.uint32), shard), sensors0=sharding.put_global(sensors0, shard))
+  return World(spec=group, mj_model=models[0], model=model, model_specs=dict(rows0=P("runs"), sensors0=P("runs")),
+               wheel_cols=tuple(wheel_cols), centre_rows=tuple(centre_rows), robot_rows=tuple(robot_rows),
+               state_maps=tuple(maps), state_sizes=(chain_step.state_size(models[0]),) + tuple(len(m) for m in maps),
+               local_batch=local, host=host)
+
+
+# --------------------------------------------------------------------- on the host
+
+
+def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, out_positions, out_bad) -> None:
+  """One control step of one device's worlds of one group, in C, written into the out arrays."""
+  b, v_max = host.batches[dev], host.v_max[dev]
+  state, qvel = b.state, b.bind("qvel")
+  state[:] = rows.view(np.float64)
+  b.bind("ctrl")[:] = np.clip(commands.astype(np.float64), -1.0, 1.0) * v_max[:, None]
+  ids = np.flatnonzero(~frozen) if frozen.any() else None
+  bad = np.zeros(b.nsim, bool)
+  warned = b.warning[:, :, 0].sum(axis=1)
+  if ids is None or len(ids):
+    try:
+      b.step(ids, nstep=host.substeps)
+    except mj_batch.SimulationError as e:  # those simulations kept their state; the others ran
+      bad[np.asarray(e.ids)] = True
+    bad |= ((b.warning[:, :, 0].sum(axis=1) > warned) | ~np.all(np.isfinite(state), axis=1)
+            | np.any(np.abs(qvel) >= runs.BLOWUP_QVEL, axis=1))
+    bad &= ~frozen
+  out_rows[...] = state.view(np.uint32)
+  np.clip(qvel[:, host.wheel_dofs] / v_max[:, None], -1.0, 1.0, out=out_sensors, casting="same_kind")
+  out_positions[...] = b.bind("xpos")[:, host.bodies, :2]
+  out_bad[...] = bad
+
+
+def advance(worlds, models, datas, commands, frozen):
+  """Each group's worlds one control step further in MuJoCo C, in one callback for all
+  groups: (rows, sensors (W, 2R), positions (W, R, 2), bad (W,)) per group. Frozen worlds
+  are not stepped.
+
+  `buffer_callback` hands the callback XLA's own CPU buffers (no copies: a pure_callback's
+  conversions cost ~0.2 ms a control step here); the rows are updated in place.
+  """
+  shapes = []
+  for w, rows in zip(worlds, datas):
+    n, r = rows.shape[0], w.spec.n_robots
+    shapes.append((jax.ShapeDtypeStruct(rows.shape, jnp.uint32), jax.ShapeDtypeStruct((n, 2 * r), jnp.float32),
+                   jax.ShapeDtypeStruct((n, r, 2), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.bool_)))
+
+  def host_step(ctx, out, dev, *args):
+    dev = int(np.asarray(dev))
+    for k, w in enumerate(worlds):
+      rows, cmd, fr = (np.asarray(a) for a in args[3 * k:3 * k + 3])
+      _step(w.host, dev, rows, cmd, fr, *(np.asarray(o) for o in out[k]))
+
+  args = [x for trio in zip(datas, commands, frozen) for x in trio]
+  # Input 1 + 3k (group k's rows) is output 4k (its new rows): stepped in place.
+  alias = {1 + 3 * k: 4 * k for k in range(len(worlds))}
+  out = buffer_callback(host_step, tuple(shapes), input_output_aliases=alias)(jax.lax.axis_index("runs"), *args)
+  return tuple(tuple(o[i] for o in out) for i in range(4))
+
+
+# --------------------------------------------------------------------- local (per device)
+
+
+def init_data(world: World, model):
+  """Fresh worlds for this device: (local_batch, 2 nstate) uint32 rows, as `Batch.reset` made them."""
+  return model["rows0"]
+
+
+def first_sensors(world: World, model, data):
+  """(W, 2 R) wheel velocities over v_max of the fresh worlds (at rest)."""
+  return model["sensors0"]
+
+
+def freeze(world: World, failed, new, old):
+  """``old`` rows where ``failed`` (W,), else ``new``."""
+  return jnp.where(failed[:, None], old, new)
+
+
+def _words(m: np.ndarray) -> np.ndarray:
+  """float64 element indices -> the indices of their two uint32 words."""
+  return np.stack([2 * m, 2 * m + 1], axis=-1).reshape(-1)
+
+
+def chain_states(world: World, model, data) -> list:
+  """Per slot, (W, 2 n_k) uint32: the integration state of each world's chain in that slot."""
+  return [data[:, _words(m)] for m in world.state_maps]
+
+
+def from_chain_states(world: World, model, states: list):
+  """Rows (W, 2 nstate) from per-slot chain states; the inverse of `chain_states`."""
+  full = jnp.zeros((states[0].shape[0], 2 * world.state_sizes[0]), jnp.uint32)
+  for m, s in zip(world.state_maps, states):
+    full = full.at[:, _words(m)].set(s)
+  return full

@@ -1,0 +1,80 @@
+"""The package's import graph (every import, at the top of a module or inside a function, read
+with `ast`): no cycle, the results layer a leaf, the report above the results and beside the
+engine, and the report and animation commands free of JAX."""
+
+import ast
+import pathlib
+import subprocess
+import sys
+
+from tests.helpers import ROOT
+
+PACKAGE = ROOT / "pimax"
+
+
+def _module(path: pathlib.Path) -> str:
+  parts = list(path.relative_to(ROOT).with_suffix("").parts)
+  return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _graph() -> dict:
+  """module -> the pimax modules it imports (a `from pimax.x import y` counts pimax.x.y where
+  that is a module, else pimax.x)."""
+  files = {_module(p): p for p in PACKAGE.rglob("*.py")}
+  graph = {}
+  for name, path in files.items():
+    deps = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+      if isinstance(node, ast.Import):
+        deps |= {a.name for a in node.names if a.name.startswith("pimax")}
+      elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("pimax"):
+        for a in node.names:
+          deps.add(f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in files else node.module)
+    graph[name] = {d for d in deps if d in files and d != name}
+  return graph
+
+
+def _reaches(graph, start) -> set:
+  seen, todo = set(), list(graph[start])
+  while todo:
+    m = todo.pop()
+    if m not in seen:
+      seen.add(m)
+      todo += graph[m]
+  return seen
+
+
+def test_the_graph_is_read():
+  graph = _graph()
+  assert "pimax.engine.program" in graph["pimax.engine.api"] and "pimax.config" in graph["pimax.results"]
+  assert len(graph) > 30
+
+
+def test_no_import_cycle():
+  graph = _graph()
+  cycles = [m for m in graph if m in _reaches(graph, m) and m != "pimax"]
+  assert not cycles, cycles
+
+
+def test_results_is_a_leaf_and_the_report_does_not_reach_the_engine():
+  graph = _graph()
+  assert _reaches(graph, "pimax.results") <= {"pimax", "pimax.config", "pimax.config.schema", "pimax.config.checks",
+                                              "pimax.chain", "pimax.chain.params"}
+  for m in ("pimax.report.report", "pimax.report.figures", "pimax.report.animate", "pimax.report.stats"):
+    assert not {d for d in _reaches(graph, m) if d.startswith("pimax.engine")}, m
+
+
+def test_report_and_animate_import_no_jax(toy, tmp_path):
+  """Run as a user does, with the analysis a report and an animation need (made here with the
+  engine, in another process)."""
+  _, out = toy
+  d = tmp_path / "copy"
+  import shutil
+  shutil.copytree(out, d)
+  from pimax.engine import api
+  api.analyze(d, steps=100, quiet=True)
+  code = ("import sys; from pimax import cli; "
+          f"a = cli.main(['report', {str(d)!r}]); b = cli.main(['animate', {str(d)!r}, '--seconds', '2']); "
+          "print(a, b, sorted(m for m in ('jax', 'jaxlib', 'mujoco.mjx') if m in sys.modules))")
+  proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+  assert proc.stdout.strip().splitlines()[-1] == "0 0 []", proc.stdout + proc.stderr
