@@ -104,8 +104,24 @@ def _parser() -> argparse.ArgumentParser:
   return parser
 
 
+def _prog() -> str:
+  """The command as the user typed it, for the hints we print ('.venv/bin/pimax' where that is
+  what ran; 'pimax' for `python -m pimax.cli` or an activated environment)."""
+  here = pathlib.Path(sys.argv[0]) if sys.argv and sys.argv[0] else pathlib.Path("pimax")
+  if here.name != "pimax" or not here.parent.name:
+    return "pimax"
+  try:
+    return str(here.relative_to(pathlib.Path.cwd())) if here.is_absolute() else str(here)
+  except ValueError:
+    return str(here)
+
+
 def main(argv=None) -> int:
-  args = _parser().parse_args(argv)
+  parser = _parser()
+  args, extra = parser.parse_known_args(argv)
+  if extra:  # unknown options are the subcommand's to name, with its own usage
+    sub = next(a for a in parser._actions if a.dest == "cmd").choices[args.cmd]
+    sub.error(f"unrecognized arguments: {' '.join(extra)}")
   try:
     return _dispatch(args)
   except KeyboardInterrupt:
@@ -128,18 +144,19 @@ def _dispatch(args) -> int:
       results.read_config(config.parse_parent(exp.init.parent)[0])
     out = args.out or pathlib.Path("results") / exp.name
     check_out(out, exp)
-    return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out)
+    return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out, exp.steps)
   if args.cmd == "resume":
     from pimax import results
-    results.read_config(args.dir)
-    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads), args.dir)
+    exp, _ = results.read_config(args.dir)
+    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads), args.dir,
+                   exp.steps, resume=True)
   if args.cmd == "analyze":
     from pimax import results
     results.load(args.dir)  # finished?
     if args.steps < 1:
       raise CliError(f"--steps={args.steps}: must be >= 1")
     return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet, threads=args.threads),
-                   args.dir / "analysis")
+                   args.dir / "analysis", args.steps)
   if args.cmd == "report":
     from pimax.report import report
     out = report.report(args.dir, args.incremental, args.upscaled, args.scratch)
@@ -159,6 +176,10 @@ def _dispatch(args) -> int:
           f"analysis file(s) to {args.keep_runs} runs x {args.keep_steps} steps (slim.json)")
     return 0
   if args.cmd == "tabular":
+    for name, value, low in (("--n", args.n, 2), ("--steps", args.steps, 1), ("--seeds", args.seeds, 1),
+                             ("--log-every", args.log_every, 1)):
+      if value < low:
+        raise CliError(f"{name} {value}: must be an integer >= {low}")
     from pimax.tabular import job
     job.run(args.out, world=args.world, n=args.n, steps=args.steps, seeds=args.seeds, log_every=args.log_every,
             schedule=args.schedule, noise=args.noise, gain=args.gain, eta_min=args.eta_min)
@@ -182,17 +203,23 @@ def check_out(out: pathlib.Path, exp) -> None:
     theirs = json.loads(f.read_text()).get("experiment", {})
   except json.JSONDecodeError:
     raise CliError(f"--out {out}: holds an unreadable config.json; choose another --out")
-  if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
-    raise CliError(f"{out} already holds checkpoints: `pimax resume {out}` continues it, or choose another --out")
   changed = config.diff(theirs, exp.to_dict())
   if changed:
     raise CliError(f"--out {out}: holds results of another experiment ({'; '.join(changed[:3])}"
                    f"{'; ...' if len(changed) > 3 else ''}); choose another --out")
+  if (out / "summary.csv").is_file():
+    raise CliError(f"--out {out}: holds this experiment's finished results; `{_prog()} report {out}` reports them, "
+                   f"or choose another --out")
+  if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
+    raise CliError(f"--out {out}: holds this experiment's unfinished run; `{_prog()} resume {out}` continues it, "
+                   f"or choose another --out")
 
 
-def _engine(call, out: pathlib.Path) -> int:
-  """Imports JAX and the engine, runs ``call(api)``, prints the run's table; Ctrl-C stops it
-  cleanly with the step that is safe."""
+def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = False) -> int:
+  """Imports JAX and the engine, runs ``call(api)``, prints the run's table; Ctrl-C, in any
+  phase, ends it with exit code 130 and the step that is safe (`pimax.stopper`)."""
+  from pimax import stopper
+  stopper.watch(out, steps, resume)
   _maybe_distributed()
   from pimax.engine import api, loop
   try:
@@ -251,8 +278,9 @@ def _table(plan, rows, timing, out: pathlib.Path) -> None:
   if failed:
     print(f"{len(failed)} run(s) FAILED (NaN or physics blow-up in their world), frozen there: " + "; ".join(
         f"run {r['run']} ({r['label']}, seed {r['seed']}) at step {r['failed_at']}" for r in failed))
-  print(f"wrote {out}/summary.csv, cohort_*.npz, intrinsic_pi.png, config.json, checkpoints/")
-  print(f"next: pimax report {out}")
+  print(f"wrote {out}/summary.csv, cohort_*.npz, intrinsic_pi.png, config.json, timing.json, checkpoints/")
+  report_dir = out.parent if plan.exp.learning.frozen and out.name == "analysis" else out
+  print(f"next: {_prog()} report {report_dir}")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import pathlib
 
 import numpy as np
@@ -211,7 +212,7 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
     if ys is not None:
       arrays.update(sensors=ys[0], actions=ys[1], positions=ys[2])
     if writer:
-      np.savez_compressed(out / f"cohort_{i}.npz", **arrays)
+      _atomic(out / f"cohort_{i}.npz", lambda path, arrays=arrays: _savez(path, arrays))
     for j, run in enumerate(c.runs):
       pi, win = a["pi_log"][j], a["win_log"][j]
       # (shifts,): the mean over robots of each shift's null
@@ -235,11 +236,26 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
       rows.append(row)
   if writer:
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    with open(out / "summary.csv", "w", newline="") as f:
-      w = csv.DictWriter(f, fieldnames=keys)
-      w.writeheader()
-      w.writerows(sorted(rows, key=lambda r: r["run"]))
+
+    def summary(path):
+      with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(sorted(rows, key=lambda r: r["run"]))
+    _atomic(out / "summary.csv", summary)  # last: a directory with summary.csv is complete
   return rows
+
+
+def _savez(path: pathlib.Path, arrays: dict) -> None:
+  with open(path, "wb") as f:  # a file object: numpy appends no ".npz" to the name
+    np.savez_compressed(f, **arrays)
+
+
+def _atomic(path: pathlib.Path, write) -> None:
+  """``write(tmp)`` then rename onto ``path``: a file is whole or absent, never half written."""
+  tmp = path.with_name(f".{path.name}.part")
+  write(tmp)
+  os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------------------ reading

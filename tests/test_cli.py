@@ -140,3 +140,67 @@ def test_the_default_config_at_smoke_size_through_the_cli(tmp_path):
   assert len(rows) == 3 and rows[0].startswith("run,cohort,label,robots,control,bins,seed,status")
   meta = json.loads((out / "config.json").read_text())
   assert meta["experiment"]["metrics"]["log_every"] == 100 and meta["layout"]["device_count"] == 1
+
+
+@pytest.mark.parametrize("args,text", [
+    (["run", DEFAULT, "--stepz", "3"], "pimax run: error: unrecognized arguments: --stepz 3"),
+    (["tabular", "--n", "0"], "pimax: error: --n 0: must be an integer >= 2"),
+    (["report", ROOT / "pyproject.toml"], "pyproject.toml: a file, not a results directory"),
+])
+def test_each_bad_input_gets_its_own_message(args, text):
+  proc = cli_run(*args)
+  assert proc.returncode == 2 and text in proc.stderr.strip().splitlines()[-1], proc.stderr
+  if args[0] == "run":
+    assert "usage: pimax run" in proc.stderr  # the subcommand's usage, not the top level's
+
+
+def test_refusals_say_whose_directory_it_is(toy, tmp_path):
+  path, out = toy
+  other = cli_run("run", DEFAULT, "--out", out)
+  assert other.returncode == 2 and "holds results of another experiment" in other.stderr
+  mine = cli_run("run", path, "--out", out)
+  assert mine.returncode == 2 and "holds this experiment's finished results" in mine.stderr
+  unfinished = tmp_path / "unfinished"
+  shutil.copytree(out, unfinished)
+  (unfinished / "summary.csv").unlink()
+  proc = cli_run("run", path, "--out", unfinished)
+  assert "holds this experiment's unfinished run" in proc.stderr and f"resume {unfinished}" in proc.stderr
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_compilation_exits_130_at_once(long_toy, tmp_path):
+  """SIGINT while the program compiles (no checkpoint yet): out within seconds, no traceback,
+  no crash, and the line says how to start again."""
+  import signal
+  import time
+  cfg, _ = long_toy
+  env = dict(__import__("os").environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "cache"))  # compile for real
+  proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(cfg), "--out", str(tmp_path / "o")],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+  deadline = time.time() + 120
+  while not (tmp_path / "o" / "config.json").is_file():  # written just before the chunk program compiles
+    assert proc.poll() is None and time.time() < deadline
+    time.sleep(0.02)
+  sent = time.time()
+  proc.send_signal(signal.SIGINT)
+  _, stderr = proc.communicate(timeout=60)
+  assert proc.returncode == 130 and time.time() - sent < 10, (proc.returncode, stderr)
+  assert "Traceback" not in stderr and stderr.strip().splitlines()[-1] == (
+      "pimax: interrupted before the first checkpoint; rerun the same `pimax run` command to start again")
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_the_results_are_written_is_finished_by_resume(long_toy, tmp_path):
+  """SIGINT once the last checkpoint is complete and before summary.csv exists: exit 130, no
+  half-written file, and `pimax resume` writes the results an uninterrupted run writes."""
+  cfg, ref = long_toy
+  out = tmp_path / "late"
+  rc, _, stderr = interrupt_after_checkpoint(cfg, out, SIGINT, step=2000)
+  if (out / "summary.csv").is_file():
+    pytest.skip("the results were written before the signal arrived")
+  assert rc == 130 and "Traceback" not in stderr, stderr
+  assert not list(out.glob("*.part")) and not list(out.glob(".*.part"))
+  assert "pimax resume" in stderr.strip().splitlines()[-1]
+  res = cli_run("resume", out, "--quiet")
+  assert res.returncode == 0, res.stdout + res.stderr
+  assert_same_results(out, ref)

@@ -41,7 +41,8 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   n_runs = len(plan.runs)
   bar = tqdm(total=exp.steps, initial=start, unit="step", disable=quiet or not sharding.is_writer(),
              file=sys.stderr, dynamic_ncols=True, smoothing=0,
-             desc=f"{exp.name}: {n_runs} runs, {len(plan.cohorts)} cohorts")
+             desc=f"{exp.name}: compiling and running the first chunk", bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} "
+                                                                              "[{elapsed}<{remaining}, {rate_fmt}{postfix}]")
   streams: list = [None] * len(plan.cohorts)
   t_start, step, t_warm = time.perf_counter(), start, None
   began = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -66,14 +67,18 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
           new = sharding.host(y, plan.cohorts[i].size)
           streams[i] = new if streams[i] is None else tuple(np.concatenate([a, b], 1) for a, b in zip(streams[i], new))
       step += exp.chunk
-      bar.update(exp.chunk)
       if t_warm is None:
-        # Rates and the ETA count from the end of the first chunk, which includes compilation.
+        # Rates and the ETA count from the end of the first chunk, which includes compilation:
+        # the bar jumps to it with no rate (and so no ETA) until the second chunk is timed.
         t_warm = time.perf_counter()
-        bar.set_postfix_str(f"compiled in {t_warm - t_start:.0f} s")
+        bar.set_description_str(f"{exp.name}: {n_runs} runs, {len(plan.cohorts)} cohorts", refresh=False)
+        bar.set_postfix_str(f"compiled in {t_warm - t_start:.0f} s", refresh=False)
         if not bar.disable:
-          bar.initial, bar.start_t = bar.n, time.time()
+          bar.n = bar.initial = bar.last_print_n = step
+          bar.start_t = bar.last_print_t = time.time()
+          bar.refresh()
       else:
+        bar.update(exp.chunk)
         done = step - (start + exp.chunk)
         bar.set_postfix_str(f"{done * n_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s")
       if step % exp.checkpoint_every == 0 or step == exp.steps:

@@ -1,0 +1,69 @@
+"""Ctrl-C for the command line: exit 130 promptly in every phase, with what is safe said.
+
+A long run spends minutes in places a KeyboardInterrupt cannot reach cleanly: compilation
+(C++ that ignores Python signals until it returns, and crashes the interpreter if unwound from
+under it), an orbax save (its threads), the final write. So `watch(out)` installs a SIGINT
+handler that only records the signal, and a thread woken by CPython's signal wakeup fd (which
+C code cannot block): it waits for a checkpoint being written to finish (orbax writes into a
+temporary directory and renames it when complete), says which step is saved and how to go on,
+and leaves with `os._exit(130)`, skipping the interpreter's teardown. Nothing is lost that a
+finished checkpoint holds; the results files are written atomically (renamed into place).
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import signal
+import sys
+import threading
+import time
+
+EXIT_INTERRUPTED = 130
+SAVE_WAIT_S = 120  # the longest a checkpoint being written is waited for
+
+
+def _in_progress(ckpt: pathlib.Path) -> bool:
+  return ckpt.is_dir() and any(not p.name.isdigit() for p in ckpt.iterdir() if p.is_dir())
+
+
+def _finished(ckpt: pathlib.Path) -> list[int]:
+  return sorted(int(p.name) for p in ckpt.iterdir() if p.is_dir() and p.name.isdigit()) if ckpt.is_dir() else []
+
+
+def message(out: pathlib.Path, steps: int | None, resume: bool) -> str:
+  """What an interrupted run says: the step a finished checkpoint holds and how to continue."""
+  have = _finished(out / "checkpoints")
+  if not have:
+    again = "`pimax resume` it again" if resume else "rerun the same `pimax run` command"
+    return f"pimax: interrupted before the first checkpoint; {again} to start again"
+  if steps is not None and have[-1] >= steps and not (out / "summary.csv").is_file():
+    return (f"pimax: interrupted while writing the results; step {have[-1]:,} (the last) is saved: "
+            f"`pimax resume {out}` writes them")
+  return f"pimax: interrupted; step {have[-1]:,} is saved: `pimax resume {out}` continues from it"
+
+
+def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False) -> None:
+  """From now on, Ctrl-C (SIGINT) ends this process with exit code 130 and `message`."""
+  out = pathlib.Path(out)
+  r, w = os.pipe()
+  os.set_blocking(w, False)
+  signal.set_wakeup_fd(w)
+  signal.signal(signal.SIGINT, lambda *_: None)  # the thread below acts; the main thread carries on
+
+  def wait():
+    while True:
+      if int.from_bytes(os.read(r, 1), "little") == signal.SIGINT:
+        break
+    deadline = time.monotonic() + SAVE_WAIT_S
+    while _in_progress(out / "checkpoints") and time.monotonic() < deadline:
+      time.sleep(0.05)
+    for f in (sys.stdout, sys.stderr):
+      try:
+        f.flush()
+      except Exception:  # a closed stream: nothing to flush
+        pass
+    os.write(2, ("\n" + message(out, steps, resume) + "\n").encode())
+    os._exit(EXIT_INTERRUPTED)
+
+  threading.Thread(target=wait, name="pimax-ctrl-c", daemon=True).start()
