@@ -209,3 +209,22 @@ def test_an_upscaled_branch_is_reported_against_scratch(toy, tmp_path):
       "U: 1-2/b6 upscaled from 3 bins vs from scratch: recorded PI (MM)",
       "U: 1-2/b6 upscaled from 3 bins vs from scratch: windowed coverage"]
   assert all(f["detail"]["total_steps_upscaled"] == 600 == f["detail"]["total_steps_scratch"] for f in found)
+
+
+def test_the_unrolled_threefry_gives_jaxs_threefry_bits():
+  """pimax.prng.IMPL against JAX's threefry2x32 on the draws a run makes, jitted and vmapped."""
+  from pimax import prng
+  logits = jnp.log(jnp.arange(1.0, 17.0))
+
+  def draws(k):
+    a, b, c = jax.random.split(k, 3)
+    return (jax.random.key_data(jax.random.split(b, 7)), jax.random.uniform(c, (16,)), jax.random.normal(a, (10,)),
+            jax.random.categorical(b, logits), jax.random.key_data(jax.random.fold_in(k, 0x5EED)),
+            jax.random.randint(k, (20,), 3, 10_000))
+
+  seeds = jnp.arange(0, 200, 7, dtype=jnp.uint32)
+  ours = jax.jit(jax.vmap(lambda s: draws(prng.key(s))))(seeds)
+  theirs = jax.jit(jax.vmap(lambda s: draws(jax.random.key(s))))(seeds)
+  assert_trees_equal(ours, theirs)
+  np.testing.assert_array_equal(jax.random.key_data(prng.wrap(jax.random.key_data(jax.random.key(5)))),
+                                jax.random.key_data(jax.random.key(5)))

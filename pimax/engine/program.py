@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
-from pimax import rule
+from pimax import prng, rule
 from pimax.engine import metrics, runs, sharding
 from pimax.engine.plan import Plan
 
@@ -274,7 +274,7 @@ def _from_saveable(plan, sim, worlds, flats, models, saved) -> State:
     for place in flat.places:
       sv = saved[place.cohort]
       d = {k: v for k, v in sv.items() if k not in ("physics", "key", "learner")}
-      d.update(key=jax.random.wrap_key_data(sv["key"]), learner=rule.LearnerState(**sv["learner"]))
+      d.update(key=prng.wrap(sv["key"]), learner=rule.LearnerState(**sv["learner"]))
       dicts.append(d)
     states.append(runs.from_cohorts(flat, dicts))
   return State(tuple(physics), tuple(states))
@@ -295,7 +295,7 @@ def _finals(plan, seeds, saved) -> tuple:
       if m.null_shifts == 0:
         none = jnp.zeros(plug.shape + (0,), plug.dtype)
         return plug, mm, none, none
-      shifts = metrics.null_shifts(jax.random.fold_in(jax.random.key(seed), NULL_SALT), m.null_shifts, n)
+      shifts = metrics.null_shifts(jax.random.fold_in(prng.key(seed), NULL_SALT), m.null_shifts, n)
       return (plug, mm) + metrics.recorded_pi_null(record, m.record_bins, shifts)
 
     out.append(jax.lax.map(one, (record, seed)))

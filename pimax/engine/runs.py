@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pimax import config as cfg, maps, rule, schedules
+from pimax import config as cfg, maps, prng, rule, schedules
 from pimax.engine import metrics as M
 from pimax.engine.plan import Plan, sizes as _sizes
 
@@ -227,7 +227,7 @@ def init(flat: Flat, exp: cfg.Experiment, params: RunParams, sensors) -> RunStat
     s.append(_sensor_states(part, wheel_bins[part.bins]))
     pi_log.append(jnp.full((k, z.logs), jnp.nan, jnp.float32))
   return RunState(
-      learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), key=jax.vmap(jax.random.key)(params.seed),
+      learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), key=jax.vmap(prng.key)(params.seed),
       t=jnp.zeros((n,), jnp.int32), failed_at=jnp.full((n,), -1, jnp.int32),
       cov_counts=jnp.zeros((n, g * g), jnp.int32), cov_log=jnp.full((n, z.logs), jnp.nan, jnp.float32),
       win_counts=jnp.zeros((n, g * g), jnp.int32), win_log=jnp.full((n, z.windows), jnp.nan, jnp.float32),
