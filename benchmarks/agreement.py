@@ -1,10 +1,13 @@
-"""Trajectory agreement: MJX (jax and warp implementations) vs MuJoCo's C engine (float64).
+"""Trajectory agreement of the two simulators: MJX (jax and warp implementations, float32) vs
+MuJoCo's C engine (float64), which the mujoco simulator steps exactly (a Batch is bit for bit a
+serial mj_step loop: tests/test_mujoco.py).
 
 Not a test (tests/test_chain.py and tests/test_warp.py hold the CPU versions with a
 tolerance). The same 100 control steps of random wheel commands on one chain, started from
 rest; per chain length, implementation and matmul precision of the jax implementation, the
-largest qpos and sensor deviation from C and the first control step where qpos deviates by
-more than 1e-3. The engine runs the jax implementation at "highest" (full float32) precision.
+largest qpos and sensor deviation from C, the deviation at every control step, and the first
+control step where qpos deviates by more than 1e-3. The engine runs the jax implementation at
+"highest" (full float32) precision. One new JSON per call, with command, commit, machine.
 
   python benchmarks/agreement.py --robots 3,5 --impls jax,warp --precisions highest,default
   python benchmarks/agreement.py --physics timestep=0.01,substeps=10,integrator=Euler,root=front
@@ -18,14 +21,17 @@ import dataclasses
 import json
 import pathlib
 
+import sys
+
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from mujoco import mjx
 
 from pimax.chain import model as chain, probe, step
 from pimax.chain.params import ChainParams
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
 
 
 def run(n: int, impl: str, p: ChainParams, precision: str | None, steps: int = 100) -> dict:
@@ -44,7 +50,8 @@ def run(n: int, impl: str, p: ChainParams, precision: str | None, steps: int = 1
   over = dev["qpos_dev"] > 1e-3
   return dict(robots=n, impl=impl, precision=precision if impl == "jax" else None, control_steps=steps,
               max_qpos_dev=dev["max_qpos_dev"], max_sensor_dev=dev["max_sensor_dev"], c_travel_m=dev["c_travel"],
-              first_step_qpos_dev_over_0_001=int(np.argmax(over)) if over.any() else None)
+              first_step_qpos_dev_over_0_001=int(np.argmax(over)) if over.any() else None,
+              qpos_dev_per_step=[float(x) for x in dev["qpos_dev"]])
 
 
 def main():
@@ -65,13 +72,9 @@ def main():
       for prec in (args.precisions.split(",") if impl == "jax" else ["default"]):
         rows.append(run(n, impl, p, None if prec == "default" else prec))
         print(rows[-1], flush=True)
-  out = args.out or pathlib.Path("results/bench") / f"agreement_{device.replace(' ', '_')}.json"
-  out.parent.mkdir(parents=True, exist_ok=True)
-  out.write_text(json.dumps(dict(card=device, jax=jax.__version__, mujoco=mujoco.__version__,
-                                 physics=dataclasses.asdict(p), rows=rows,
-                                 command="python benchmarks/agreement.py " + " ".join(
-                                     f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v and k != "out")),
-                            indent=2))
+  import common
+  out = common.write(args.out or common.ROOT / "results" / "bench" / f"agreement_{device.replace(' ', '_')}.json",
+                     dict(common.provenance(), card=device, physics=dataclasses.asdict(p), rows=rows))
   print(f"wrote {out}")
 
 
