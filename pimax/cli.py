@@ -89,6 +89,9 @@ def _parser() -> argparse.ArgumentParser:
   slim.add_argument("dir", type=pathlib.Path, help="a finished results directory (it can no longer be resumed)")
   slim.add_argument("--keep-runs", type=int, default=2, help="analysis runs kept per cohort")
   slim.add_argument("--keep-steps", type=int, default=6000, help="analysis steps kept per run")
+  slim.add_argument("--trajectories", type=int, default=None, metavar="N",
+                    help="keep each cohort's centre-robot paths of its first N runs only (default: all)")
+  slim.add_argument("--summary-only", action="store_true", help="drop the cohort arrays too (tables, not figures)")
 
   tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)
   tab.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/tabular"), help="results directory")
@@ -171,9 +174,9 @@ def _dispatch(args) -> int:
     return 0
   if args.cmd == "slim":
     from pimax import results
-    info = results.slim(args.dir, args.keep_runs, args.keep_steps)
-    print(f"{args.dir}: removed {', '.join(info['removed']) or 'no checkpoints'}; trimmed {len(info['trimmed'])} "
-          f"analysis file(s) to {args.keep_runs} runs x {args.keep_steps} steps (slim.json)")
+    info = results.slim(args.dir, args.keep_runs, args.keep_steps, args.trajectories, args.summary_only)
+    print(f"{args.dir}: removed {', '.join(info['removed']) or 'nothing'}; trimmed {len(info['trimmed'])} "
+          f"file(s) (slim.json says what)")
     return 0
   if args.cmd == "tabular":
     for name, value, low in (("--n", args.n, 2), ("--steps", args.steps, 1), ("--seeds", args.seeds, 1),

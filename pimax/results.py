@@ -357,30 +357,45 @@ def finite(rows, key) -> np.ndarray:
   return np.array([float(r[key]) if isinstance(r.get(key), (int, float)) else math.nan for r in rows])
 
 
-def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000) -> dict:
+def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectories: int | None = None,
+         summary_only: bool = False) -> dict:
   """Keeps what a results directory's figures, report and animation are drawn from, for
   committing or sharing: drops the checkpoints (here and in analysis/) and trims the analysis
   run's per-step streams to its first ``keep_runs`` runs and ``keep_steps`` steps per cohort.
-  Writes slim.json saying so. The directory can no longer be resumed or branched from."""
+  With ``trajectories``, each cohort keeps the centre-robot paths (traj_head, traj_tail) of its
+  first that many runs only (the trajectories figure draws the first); with ``summary_only``,
+  the cohort arrays go too (summary.csv and config.json stay: enough for tables, the findings
+  that use summary columns, and `benchmarks/fidelity.py`). Writes slim.json saying exactly what
+  went. The directory can no longer be resumed or branched from."""
   import shutil
   d = pathlib.Path(d)
   read_config(d)
-  removed = []
+  removed, trimmed = [], []
   for ck in (d / "checkpoints", d / "analysis" / "checkpoints"):
     if ck.is_dir():
       shutil.rmtree(ck)
       removed.append(str(ck.relative_to(d)))
-  trimmed = []
   for f in sorted((d / "analysis").glob("cohort_*.npz")):
     with np.load(f) as z:
       arrays = {k: z[k] for k in z.files}
     for k in ("sensors", "actions", "positions"):
       if k in arrays:
         arrays[k] = arrays[k][:keep_runs, :keep_steps]
-    np.savez_compressed(f, **arrays)
-    trimmed.append(str(f.relative_to(d)))
-  info = dict(removed=removed, trimmed=trimmed, keep_runs=keep_runs, keep_steps=keep_steps,
-              note="checkpoints removed; analysis streams (sensors, actions, positions) cut to the first runs and "
-                   "steps; everything else as the run wrote it")
+    _atomic(f, lambda path, arrays=arrays: _savez(path, arrays))
+    trimmed.append(f"{f.relative_to(d)}: sensors, actions, positions of the first {keep_runs} runs, "
+                   f"first {keep_steps} steps")
+  for f in sorted(d.glob("cohort_*.npz")):
+    if summary_only:
+      f.unlink()
+      removed.append(f.name)
+    elif trajectories is not None:
+      with np.load(f) as z:
+        arrays = {k: z[k] for k in z.files}
+      for k in ("traj_head", "traj_tail"):
+        arrays[k] = arrays[k][:trajectories]
+      _atomic(f, lambda path, arrays=arrays: _savez(path, arrays))
+      trimmed.append(f"{f.name}: traj_head, traj_tail of the first {trajectories} run(s) only")
+  info = dict(removed=removed, trimmed=trimmed,
+              note="what is listed was removed or cut; every other file is as the run wrote it")
   (d / "slim.json").write_text(json.dumps(info, indent=2))
   return info

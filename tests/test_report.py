@@ -222,3 +222,18 @@ def test_sweep_report_plots_against_the_swept_values_and_the_wheel_lag(tmp_path)
   assert lags[0] < lags[1]  # a weaker motor follows a command step more slowly
   made = report.report(tmp_path / "sweep")
   assert {"sweep_physics.torque_limit.png", "sweep_wheel_lag.png"} <= set(made["figures"])
+
+
+def test_slim_can_keep_one_trajectory_per_cohort_or_the_summary_only(studied, tmp_path):
+  import shutil
+  out, _ = studied
+  one, none = tmp_path / "one", tmp_path / "none"
+  shutil.copytree(out, one)
+  shutil.copytree(out, none)
+  info = results.slim(one, trajectories=1)
+  assert npz(one / "cohort_0.npz")["traj_tail"].shape[0] == 1 and npz(one / "cohort_0.npz")["alpha"].shape[0] == 2
+  assert "cohort_0.npz: traj_head, traj_tail of the first 1 run(s) only" in info["trimmed"]
+  assert "trajectories.png" in report.report(one)["figures"]
+  info = results.slim(none, summary_only=True)
+  assert not list(none.glob("cohort_*.npz")) and {"cohort_0.npz", "cohort_1.npz"} <= set(info["removed"])
+  assert len(results.load(none, arrays=False).rows) == 4

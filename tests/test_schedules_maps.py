@@ -97,3 +97,15 @@ def test_eta_picks_each_schedule_bit_for_bit_under_vmap():
   # Per-run parameters: two runs of one schedule with different eta_min.
   got = jax.vmap(lambda m: schedules.eta(schedules.index("floored"), 10**6, eta0, m, k0))(jnp.array([0.01, 0.1]))
   np.testing.assert_allclose(got, [0.01, 0.1], rtol=1e-6)
+
+
+def test_warm_from_the_branch_step_restarts_the_harmonic_schedule():
+  """configs/upscaling_restart.toml: schedule "warm", eta0 = 1, k0 = the branch step n0. The
+  learner keeps its count n = n0, and its j-th update after the branch (k = n0 + j + 1) gets
+  the eta a fresh harmonic learner's j-th update (k = j + 1) gets."""
+  n0 = 500_000
+  j = jnp.arange(0, 5000)
+  restarted = schedules.warm(n0 + j + 1, eta0=1.0, k0=n0)
+  fresh = schedules.harmonic(j + 1)
+  np.testing.assert_allclose(np.asarray(restarted), np.asarray(fresh), rtol=1e-6)
+  assert float(restarted[0]) == 0.5 and float(schedules.harmonic(n0 + 1)) < 2.1e-6  # not restarted: ~2e-6

@@ -55,7 +55,8 @@ def _finish(engine: program.Engine, state: program.State, streams: list, out: pa
   if sharding.is_writer():
     from pimax.report import figures
     figures.intrinsic_pi(out / "intrinsic_pi.png", cohorts, [sv["pi_log"] for sv in saved],
-                         plan.exp.metrics.log_every, plan.cohorts[0].params.control_dt, plan.exp.steps)
+                         plan.exp.metrics.log_every, plan.cohorts[0].params.control_dt, plan.exp.steps,
+                         (meta.get("parent") or {}).get("step") or 0)
   return rows
 
 

@@ -50,9 +50,10 @@ def _minutes(res: results.Results, steps) -> np.ndarray:
   return np.asarray(steps) * res.control_dt / MIN
 
 
-def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, steps: int):
+def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, steps: int, after_step: int = 0):
   """Per cohort (`results.CohortInfo`, and its (runs, L, C) intrinsic-PI log): intrinsic PI over
-  simulated time, and below it the first 5 minutes where the run is longer than 10."""
+  simulated time, and below it the first 5 minutes where the run is longer than 10; a branch
+  (``after_step``: its parent's step) counts its time from the branch."""
   zoom = steps * control_dt / MIN > 10
   rows_per = 2 if zoom else 1
   fig, axes, cols = _grid(len(cohorts), 4.3, 2.6 * rows_per + 0.4, rows_per=rows_per)
@@ -73,12 +74,16 @@ def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, step
       ax.set(ylabel="intrinsic PI [bits]", ylim=(0, bound * 1.08), xlabel="simulated time [min]")
     panels[0].set_title(f"{c.label}: {len(mean)} seeds, bound {bound:.2f} bits")
     if zoom:
-      panels[1].set_title("the first 5 minutes", fontsize=9)
+      panels[1].set_title("the first 5 minutes" + (f" after the branch at step {after_step:,}" if after_step else ""),
+                          fontsize=9)
+    if after_step:
+      for ax in panels:
+        ax.set_xlabel(f"simulated time since the branch at step {after_step:,} [min]")
   for j in range(len(cohorts), axes.shape[0] // rows_per * cols):
     for k in range(rows_per):
       axes[rows_per * (j // cols) + k][j % cols].axis("off")
   handles, labels = axes[0][0].get_legend_handles_labels()
-  fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=7)
+  fig.legend(handles, labels, loc="outside lower center", ncol={1: 1, 2: 2}.get(cols, 4), fontsize=7)
   _save(fig, path)
 
 

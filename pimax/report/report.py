@@ -247,7 +247,8 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
     made.append(name)
 
   fig("intrinsic_pi.png", figures.intrinsic_pi, figs / "intrinsic_pi.png", [c.spec for c in res.cohorts],
-      [c.arrays()["intrinsic_pi"] for c in res.cohorts], res.exp.metrics.log_every, res.control_dt, res.exp.steps)
+      [c.arrays()["intrinsic_pi"] for c in res.cohorts], res.exp.metrics.log_every, res.control_dt, res.exp.steps,
+      (res.parent or {}).get("step") or 0)
   fig("trajectories.png", figures.trajectories, figs / "trajectories.png", res)
   figures.coverage(figs / "coverage_entropy.png", figs / "windowed_coverage.png", res)
   made += ["coverage_entropy.png", "windowed_coverage.png"]
