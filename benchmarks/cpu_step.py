@@ -66,7 +66,7 @@ def measure(name: str, threads: int, steps: int, repeats: int) -> dict:
   def physics():
     for _ in range(steps):
       for w in worlds:
-        for b in w.host.batches.values():
+        for b in (v.batch for v in w.host.views.values()):
           b.step(None, nstep=w.host.substeps)
   row["physics_us"] = _time(physics, repeats) / steps * 1e6
 
@@ -109,7 +109,7 @@ def main():
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--experiments", default="default,single_5_10,grid")
   ap.add_argument("--threads", default="1,2")
-  ap.add_argument("--steps", type=int, default=200, help="control steps per timing")
+  ap.add_argument("--steps", type=int, default=1000, help="control steps per timing (one chunk: a program call has a fixed cost, which a short chunk would overstate)")
   ap.add_argument("--repeats", type=int, default=3)
   ap.add_argument("--out", type=pathlib.Path, default=None)
   args = ap.parse_args()

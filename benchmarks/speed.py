@@ -18,6 +18,8 @@ and, on a host with a GPU (MJX-Warp installed), in the same call:
   crossover                   per chain length (1, 3, 5 robots) and batch, µs per control step of the
                               whole engine on each simulator, and the robots per control step where
                               MJX-Warp becomes the faster (log-interpolated between measured batches)
+and, with --sections mujoco_batches (any host): the whole engine on MuJoCo C per chain length and
+batch, µs per control step (the C side of a crossover, for hosts where MJX-Warp is not at hand)
 
   python benchmarks/speed.py                       # CPU figures
   python benchmarks/speed.py --gpu                 # and the GPU sections (a GPU host)
@@ -84,7 +86,7 @@ def physics_only(exp, threads: int | None, steps: int = 200) -> float:
   """µs per control step of the experiment's MuJoCo C Batches stepped alone."""
   from pimax.engine import api, program
   engine = program.build(api.make_plan(exp), threads=threads)
-  batches = [(b, w.host.substeps) for w in engine.worlds for b in w.host.batches.values()]
+  batches = [(v.batch, w.host.substeps) for w in engine.worlds for v in w.host.views.values()]
   for b, n in batches:
     b.step(None, nstep=n)
   t0 = time.perf_counter()
@@ -150,7 +152,7 @@ def main():
   ap.add_argument("--sections", default="default_run,single_run,paper_grid")
   ap.add_argument("--gpu", action="store_true", help="also the MJX-Warp grid and the crossover (a GPU host)")
   ap.add_argument("--threads", type=int, default=None, help="MuJoCo C threads (default: every core)")
-  ap.add_argument("--chunk", type=int, default=200, help="control steps per timed chunk")
+  ap.add_argument("--chunk", type=int, default=1000, help="control steps per timed chunk (a program call has a fixed cost: shipped files use 500 to 5000)")
   ap.add_argument("--batches", default="32,256,1024,4096,16384")
   ap.add_argument("--robots", default="1,3,5")
   ap.add_argument("--out", type=pathlib.Path, default=None)
@@ -196,6 +198,20 @@ def main():
     print("paper_grid_wall_s", round(res["paper_grid_wall_s"]), "physics only", round(res["paper_grid_physics_only_s"]),
           flush=True)
     save()
+  if "mujoco_batches" in sections:
+    res["mujoco_batches"] = {}
+    for r in [int(x) for x in args.robots.split(",")]:
+      rows = []
+      for b in [int(x) for x in args.batches.split(",")]:
+        sets = [f"robots=[{r}]", 'control=["split"]', f"seeds={b}", f"chunk={args.chunk // 2}",
+                f"steps={2 * args.chunk}", f"checkpoint_every={2 * args.chunk}", "keep_period=0",
+                'simulator="mujoco"'] + SMALL_METRICS
+        rate = engine_rate(load("configs/paper.toml", sets), threads, chunks=2, save=False)
+        rows.append(dict(batch=b, robots_per_step=r * b, us_per_control_step=rate["us_per_control_step"],
+                         compile_and_first_chunk_s=rate["compile_and_first_chunk_s"]))
+        print("mujoco", r, b, round(rate["us_per_control_step"]), flush=True)
+        res["mujoco_batches"][str(r)] = rows
+        save()
   if args.gpu:
     exp = load("configs/paper.toml", grid_sets + ['simulator="mjx"'])
     rate = engine_rate(exp, threads)

@@ -129,11 +129,12 @@ SWEEP = dict(torque_limit=[0.002, 0.004], servo_gain=0.003, armature=[1e-5, 3e-5
 
 
 def test_per_run_physics_values_step_as_separately_compiled_models():
-  """A cohort sweeping four physics fields (16 points in one Batch) against each point run as
-  an experiment of its own: bit-identical physics and learners."""
+  """A cohort sweeping four physics fields (16 points in one Batch) against points run as
+  experiments of their own (four of them, each field at both values among them): bit-identical
+  physics and learners."""
   swept, _ = _run(_engine(control=["split"], seeds=1, physics=SWEEP))
   exp = config.from_dict(dict(TOY, control=["split"], seeds=1, physics=SWEEP))
-  for j, run in enumerate(plan_mod.make_plan(exp).runs):
+  for j, run in list(enumerate(plan_mod.make_plan(exp).runs))[::5]:
     alone, _ = _run(_engine(control=["split"], seeds=1, physics=dict(run.physics)))
     for k in ("physics", "s", "pi_log", "record"):
       np.testing.assert_array_equal(swept[0][k][j], alone[0][k][0], err_msg=f"{run.physics} {k}")

@@ -43,12 +43,23 @@ from pimax.engine.plan import GroupSpec, Plan
 
 
 @dataclasses.dataclass(frozen=True)
-class Host:
-  """What the callback steps: per device of this process (by mesh position), its Batch and
-  the wheel top speed of each of its simulations."""
+class Views:
+  """One Batch and the live arrays a control step reads and writes (bound once)."""
 
-  batches: dict  # mesh position -> mujoco.batch.Batch
-  v_max: dict  # mesh position -> (worlds,) float64
+  batch: Any  # mujoco.batch.Batch
+  state: np.ndarray  # (W, nstate) float64 integration-state rows
+  ctrl: np.ndarray  # (W, nu) a view of the rows
+  qvel: np.ndarray  # (W, nv) a view of the rows
+  xpos: np.ndarray  # (W, nbody, 3) refreshed by every step, one substep behind (as mj_step leaves it)
+  warning: np.ndarray  # (W, mjNWARNING, 2) counts and last info of MuJoCo's warnings
+  v_max: np.ndarray  # (W, 1) float64 wheel top speed of each simulation
+
+
+@dataclasses.dataclass(frozen=True)
+class Host:
+  """What the callback steps: per device of this process (by mesh position), its Batch."""
+
+  views: dict  # mesh position -> Views
   wheel_dofs: np.ndarray  # (2 R,) qvel addresses of the world's wheels, in chain and robot order
   bodies: np.ndarray  # (R,) body ids of the world's robots, in chain and robot order
   substeps: int
@@ -67,6 +78,9 @@ class World:
   state_sizes: tuple  # (world, per slot chain) integration state sizes
   local_batch: int  # worlds per device
   host: Host
+
+
+SIMS_PER_THREAD = 4  # a Batch gets at most one thread per this many simulations
 
 
 def default_threads() -> int:
@@ -93,19 +107,22 @@ def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> Wor
   local = group.batch // plan.devices
   positions = [i for i, d in enumerate(mesh.devices.flat) if d.process_index == jax.process_index()]
   per_device = max(1, (threads or default_threads()) // len(positions))
-  batches, v_max, rows0 = {}, {}, np.zeros((group.batch, mujoco.mj_stateSize(models[0], chain_step.STATE_SPEC)))
+  # A thread per few simulations at most: on a small batch the threads' hand-over costs more
+  # than they save (the numbers do not depend on it).
+  per_batch = min(per_device, max(1, local // SIMS_PER_THREAD))
+  views, rows0 = {}, np.zeros((group.batch, mujoco.mj_stateSize(models[0], chain_step.STATE_SPEC)))
   for i in positions:
     sims = point_of[i * local:(i + 1) * local]
-    b = mj_batch.Batch(models[0], local, per_device, persistent=True)
+    b = mj_batch.Batch(models[0], local, per_batch, persistent=True)
     if group.swept:
       b.set_models([models[k] for k in sims])
-    b.bind("xpos")  # an output is copied out only by calls after it is bound: before the first step
+    xpos = b.bind("xpos")  # an output is copied out only by calls after it is bound: before the first step
     b.reset()
-    batches[i] = b
-    v_max[i] = np.asarray([points[k].v_max for k in sims], np.float64)
+    views[i] = Views(batch=b, state=b.state, ctrl=b.bind("ctrl"), qvel=b.bind("qvel"), xpos=xpos, warning=b.warning,
+                     v_max=np.asarray([points[k].v_max for k in sims], np.float64)[:, None])
     rows0[i * local:(i + 1) * local] = b.state
   idx = chain_step.chain_indices(models[0], chains)
-  host = Host(batches=batches, v_max=v_max, wheel_dofs=np.asarray([a for i in idx for a in i.wheel_qvel]),
+  host = Host(views=views, wheel_dofs=np.asarray([a for i in idx for a in i.wheel_qvel]),
               bodies=np.asarray([b for i in idx for b in i.robot_body]), substeps=group.params.substeps)
   wheel_cols, centre_rows, robot_rows, maps = [], [], [], []
   w0 = r0 = 0
@@ -129,24 +146,29 @@ def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> Wor
 
 def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, out_positions, out_bad) -> None:
   """One control step of one device's worlds of one group, in C, written into the out arrays."""
-  b, v_max = host.batches[dev], host.v_max[dev]
-  state, qvel = b.state, b.bind("qvel")
-  state[:] = rows.view(np.float64)
-  b.bind("ctrl")[:] = np.clip(commands.astype(np.float64), -1.0, 1.0) * v_max[:, None]
-  ids = np.flatnonzero(~frozen) if frozen.any() else None
-  bad = np.zeros(b.nsim, bool)
-  warned = b.warning[:, :, 0].sum(axis=1)
+  v = host.views[dev]
+  v.state[:] = rows.view(np.float64)
+  np.multiply(np.clip(commands, -1.0, 1.0, dtype=np.float64), v.v_max, out=v.ctrl)
+  before = v.warning[:, :, 0].sum(axis=1)
+  if frozen.any():
+    ids = np.flatnonzero(~frozen)
+    bad = np.zeros(len(frozen), bool)
+  else:
+    ids, bad = None, None
   if ids is None or len(ids):
     try:
-      b.step(ids, nstep=host.substeps)
+      v.batch.step(ids, nstep=host.substeps)
+      failed = None
     except mj_batch.SimulationError as e:  # those simulations kept their state; the others ran
-      bad[np.asarray(e.ids)] = True
-    bad |= ((b.warning[:, :, 0].sum(axis=1) > warned) | ~np.all(np.isfinite(state), axis=1)
-            | np.any(np.abs(qvel) >= runs.BLOWUP_QVEL, axis=1))
-    bad &= ~frozen
-  out_rows[...] = state.view(np.uint32)
-  np.clip(qvel[:, host.wheel_dofs] / v_max[:, None], -1.0, 1.0, out=out_sensors, casting="same_kind")
-  out_positions[...] = b.bind("xpos")[:, host.bodies, :2]
+      failed = np.asarray(e.ids)
+    went_bad = ((v.warning[:, :, 0].sum(axis=1) > before) | ~np.isfinite(v.state).all(axis=1)
+                | (np.abs(v.qvel) >= runs.BLOWUP_QVEL).any(axis=1))
+    if failed is not None:
+      went_bad[failed] = True
+    bad = went_bad & ~frozen if ids is not None else went_bad
+  out_rows[...] = v.state.view(np.uint32)
+  np.clip(v.qvel[:, host.wheel_dofs] / v.v_max, -1.0, 1.0, out=out_sensors, casting="same_kind")
+  out_positions[...] = v.xpos[:, host.bodies, :2]
   out_bad[...] = bad
 
 
