@@ -40,7 +40,8 @@ def run(n: int, impl: str, p: ChainParams, precision: str | None, steps: int = 1
   ctx = jax.default_matmul_precision(precision) if precision else contextlib.nullcontext()
   with ctx:
     f = jax.jit(jax.vmap(step.make_step(m, n, p), in_axes=(None, 0, 0)))
-    state = dict(d=jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, 1)))(jnp.arange(1)))
+    d0 = step.make_data(m, mm, n, 1)
+    state = dict(d=jax.jit(jax.vmap(lambda _: mjx.forward(mm, d0)))(jnp.arange(1)))
 
     def advance(a):
       state["d"], sens, _ = f(mm, state["d"], jnp.asarray(a[None]))

@@ -16,7 +16,8 @@ other physics or simulator):
                support (|difference| + t_0.95 * its standard error). Margins: fixed per metric
                (--margins fixed, the MARGINS below), or set per configuration and metric from
                the seed spread (--margins spread: SPREAD x the baseline's standard deviation
-               over seeds, half a standard deviation: a small effect)
+               over seeds, half a standard deviation: a small effect); beside it the other
+               question, two-sided: do they differ at all (Welch t and Mann-Whitney U p-values)
 The physics checks run only where the candidate's physics differ from the baseline's. One new
 JSON per call, with the command, commit, machine and versions.
 
@@ -131,7 +132,10 @@ def equivalence(base: Runs, cand: Runs, margins: str = "fixed") -> list[dict]:
       rows.append(dict(config=label, metric=key, seeds=[len(y), len(x)], baseline_mean=float(y.mean()),
                        candidate_mean=float(x.mean()), baseline_sd=stats.sd(y), candidate_sd=stats.sd(x),
                        difference=diff, ci90=[diff - t * se, diff + t * se], margin=margin, p_tost=p,
-                       equivalent=bool(p < LEVEL), smallest_supported_margin=abs(diff) + t * se))
+                       equivalent=bool(p < LEVEL), smallest_supported_margin=abs(diff) + t * se,
+                       # the other question: is there a difference at all (two-sided)?
+                       p_welch=float(scipy.stats.ttest_ind(x, y, equal_var=False).pvalue),
+                       p_mann_whitney=float(scipy.stats.mannwhitneyu(x, y, alternative="two-sided").pvalue)))
   return rows
 
 
@@ -195,7 +199,8 @@ def main():
       print(f"{r['config']:<8}{r['metric']:<26}{r['baseline_mean']:>9.3f}±{r['baseline_sd']:.3f}"
             f"{r['candidate_mean']:>9.3f}±{r['candidate_sd']:.3f}{r['difference']:>+8.3f}"
             f"{'[%+.3f, %+.3f]' % tuple(r['ci90']):>18}{r['margin']:>8.2f}{r['p_tost']:>9.2g}"
-            f"{r['smallest_supported_margin']:>9.3f}{'' if r['equivalent'] else '  not shown'}")
+            f"{r['smallest_supported_margin']:>9.3f}{'' if r['equivalent'] else '  not shown'}"
+            f"   (difference: Welch p {r['p_welch']:.2g}, Mann-Whitney p {r['p_mann_whitney']:.2g})")
   path = common.write(args.out, out)
   plot(path.with_suffix(".png"), base, cands)
   print(f"wrote {path} and {path.with_suffix('.png')}")

@@ -121,7 +121,7 @@ def mjx_chain(request):
   m = chain.build(n)
   mm = step.put_model(m)
   fn = jax.jit(step.make_step(m, n, P))
-  d0 = mjx.forward(mm, mjx.make_data(mm))
+  d0 = jax.jit(mjx.forward)(mm, mjx.make_data(mm))  # jitted: eager dispatch is ~5x slower
   return n, m, mm, fn, d0
 
 
@@ -147,6 +147,7 @@ def test_mjx_agrees_with_mujoco_c(mjx_chain):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("mjx_chain", [1], indirect=True)  # every MJX engine test vmaps the 3-robot step
 def test_mjx_step_vmaps_over_instances(mjx_chain):
   n, m, mm, fn, d0 = mjx_chain
   batch = 3

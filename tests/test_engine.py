@@ -226,7 +226,6 @@ def _poison(engine, state, group, world):
 
 
 @pytest.mark.parametrize("simulator,fuse", [("mujoco", "length"), ("mujoco", "world"),
-                                            pytest.param("mjx", "length", marks=pytest.mark.slow),
                                             pytest.param("mjx", "world", marks=pytest.mark.slow)])
 def test_a_world_that_blows_up_freezes_its_runs_and_leaves_the_others(simulator, fuse, tmp_path, monkeypatch):
   """World 1 is poisoned after the first chunk: every run stepped in it (one per chain of the

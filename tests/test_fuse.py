@@ -1,6 +1,6 @@
 """The program layouts compute the same runs.
 
-MJX: a program per cohort ("none") and every chain length in one MJX world ("world") agree to
+MJX: a batch per chain length ("length") and every chain length in one MJX world ("world") agree to
 float32 rounding (a larger batch rounds differently, chains sharing a world share the
 solver's convergence test). MuJoCo C: every simulation is its own, so a program per cohort and
 one program for every cohort ("length") give bit-identical runs: a run's results do not depend
@@ -52,22 +52,22 @@ def test_on_mujoco_one_world_of_several_chains_is_honoured():
 
 @pytest.fixture(scope="module")
 def mjx_by_fuse():
-  return {fuse: _advance(fuse=fuse, simulator="mjx") for fuse in ("none", "world")}
+  return {fuse: _advance(fuse=fuse, simulator="mjx") for fuse in ("length", "world")}
 
 
 @pytest.mark.slow
 def test_mjx_layouts_record_which_program_ran(mjx_by_fuse):
   worlds = {f: e.plan.layout()["worlds"] for f, (e, _, _) in mjx_by_fuse.items()}
-  assert [w["chains"] for w in worlds["none"]] == [[1], [2]]
+  assert [w["chains"] for w in worlds["length"]] == [[1], [2]]
   assert worlds["world"] == [dict(chains=[1, 2], cohorts=[["1-2/b3"], ["2-4/b3"]], batch=2)]
-  assert [len(e.plan.programs) for e, _, _ in mjx_by_fuse.values()] == [2, 1]
+  assert [len(e.plan.programs) for e, _, _ in mjx_by_fuse.values()] == [1, 1]
 
 
 @pytest.mark.slow
-def test_mjx_one_world_computes_the_runs_of_a_program_per_cohort(mjx_by_fuse):
+def test_mjx_one_world_computes_the_runs_of_a_batch_per_chain_length(mjx_by_fuse):
   """After 200 control steps the physics agree to 1e-3 and the discrete path (states, actions,
   counts) is the same; a 30-bin record sample on a bin edge may fall in the neighbouring bin."""
-  _, ref, ref_streams = mjx_by_fuse["none"]
+  _, ref, ref_streams = mjx_by_fuse["length"]
   _, got, streams = mjx_by_fuse["world"]
   for c, (a, b) in enumerate(zip(ref, got)):
     np.testing.assert_allclose(a["physics"], b["physics"], rtol=1e-3, atol=1e-3, err_msg=str(c))

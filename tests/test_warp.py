@@ -27,7 +27,8 @@ def test_warp_physics_agrees_with_mujoco_c():
   m = chain.build(n)
   mm = step.put_model(m, "warp")
   fn = jax.jit(jax.vmap(step.make_step(m, n, P), in_axes=(None, 0, 0)))
-  d = jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, 1)))(jnp.arange(1))
+  d0 = step.make_data(m, mm, n, 1)
+  d = jax.jit(jax.vmap(lambda _: mjx.forward(mm, d0)))(jnp.arange(1))
   state = dict(d=d)
 
   def advance(a):
@@ -54,26 +55,22 @@ def test_warp_contact_slots_too_few_are_flagged():
     assert bool(np.asarray(step.overflowed(d))) == expect, naconmax
 
 
-def test_warp_runs_resume_bit_exactly():
-  engine = program.build(api.make_plan(config.from_dict(WARP)))
-  st, _ = engine.advance(engine.init())
-  saved = program.host_saveable(engine, st)
-  st, _ = engine.advance(st)
-  resumed, _ = engine.advance(engine.from_saveable(program.put_saveable(engine, saved)))
-  a, b = program.host_saveable(engine, st), program.host_saveable(engine, resumed)
-  assert_trees_equal(a, b)
-  assert np.all(a[0]["failed_at"] == -1) and np.all(a[0]["t"] == 40)
-
-
-def test_warp_sweeps_physics_inside_one_cohort():
-  """Each run of a servo-gain sweep steps exactly as a run of that gain alone would."""
+def test_warp_sweeps_physics_inside_one_cohort_and_resumes_bit_exactly():
+  """Each run of a servo-gain sweep steps exactly as a run of that gain alone would, and the
+  swept cohort resumed from its saved state continues bit for bit."""
   swept = program.build(api.make_plan(config.from_dict(dict(WARP, physics=dict(servo_gain=[0.002, 0.004])))))
   alone = program.build(api.make_plan(config.from_dict(dict(WARP, physics=dict(servo_gain=0.004)))))
-  a = program.host_saveable(swept, swept.advance(swept.init())[0])[0]
-  b = program.host_saveable(alone, alone.advance(alone.init())[0])[0]
+  st, _ = swept.advance(swept.init())
+  saved = program.host_saveable(swept, st)
+  a, b = saved[0], program.host_saveable(alone, alone.advance(alone.init())[0])[0]
   np.testing.assert_allclose(a["physics"][2:], b["physics"], atol=1e-5)
   np.testing.assert_array_equal(a["s"][2:], b["s"])
   assert not np.allclose(a["physics"][:2], b["physics"], atol=1e-3)  # the other gain moved otherwise
+  st, _ = swept.advance(st)
+  resumed, _ = swept.advance(swept.from_saveable(program.put_saveable(swept, saved)))
+  a, b = program.host_saveable(swept, st), program.host_saveable(swept, resumed)
+  assert_trees_equal(a, b)
+  assert np.all(a[0]["failed_at"] == -1) and np.all(a[0]["t"] == 40)
 
 
 def test_a_control_step_in_one_warp_call_is_bitwise_ten_calls():
@@ -86,7 +83,8 @@ def test_a_control_step_in_one_warp_call_is_bitwise_ten_calls():
   out = {}
   for one_call in (True, False):
     f = jax.jit(jax.vmap(step.make_step(m, n, P, one_call=one_call), in_axes=(None, 0, 0)))
-    d = jax.vmap(lambda _: mjx.forward(mm, step.make_data(m, mm, n, batch)))(jnp.arange(batch))
+    d0 = step.make_data(m, mm, n, batch)
+    d = jax.jit(jax.vmap(lambda _: mjx.forward(mm, d0)))(jnp.arange(batch))
     for a in acts:
       d, sens, _ = f(mm, d, a)
     out[one_call] = (np.asarray(d.qpos), np.asarray(d.qvel), np.asarray(sens))
