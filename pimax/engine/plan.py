@@ -161,8 +161,11 @@ def resolve_fuse(fuse: str, backend: str, simulator: str = "mjx") -> str:
 
 
 # Robots stepped per control step (summed over every run) above which MJX-Warp on a GPU beats
-# MuJoCo C on the host's CPU threads (benchmarks/NOTES.md: the crossover on one H100 host).
-CROSSOVER_ROBOTS = 3500
+# MuJoCo C on the host's CPU threads: derived from physics-only measurements on one H100 host of
+# 16 cores (MJX-Warp's latency at 256 and 1024 five-robot worlds, C's 16-thread rate), ~670
+# five-robot runs; benchmarks/NOTES.md shows the arithmetic. `benchmarks/speed.py --gpu`
+# measures it for the whole engine.
+CROSSOVER_ROBOTS = 3400
 
 
 def resolve_simulator(simulator: str, backend: str, robots_per_step: int, impl: str = "auto") -> tuple[str, str]:
