@@ -24,7 +24,7 @@ from tests.helpers import TOY, cli_run, toml  # noqa: E402
 
 
 def pytest_configure(config):
-  config.addinivalue_line("markers", "slow: compiles MJX programs or runs subprocesses (the full tier)")
+  config.addinivalue_line("markers", "slow: compiles MJX programs, many programs, or runs subprocesses (the full tier)")
 
 
 @pytest.fixture(scope="session")

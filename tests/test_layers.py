@@ -7,6 +7,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 from tests.helpers import ROOT
 
 PACKAGE = ROOT / "pimax"
@@ -64,6 +66,7 @@ def test_results_is_a_leaf_and_the_report_does_not_reach_the_engine():
     assert not {d for d in _reaches(graph, m) if d.startswith("pimax.engine")}, m
 
 
+@pytest.mark.slow  # subprocesses
 def test_report_and_animate_import_no_jax(toy, tmp_path):
   """Run as a user does, with the analysis a report and an animation need (made here with the
   engine, in another process)."""

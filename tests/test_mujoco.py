@@ -24,6 +24,7 @@ FLAT = dict(TOY, robots=[1, 2], control=["split", "combined"], seeds=3, steps=T,
                          traj_every=2, null_shifts=2))
 
 
+@pytest.mark.slow  # compiles five programs
 def test_flat_learning_is_bitwise_the_per_cohort_step():
   """Four cohorts (split and combined, 1 and 2 robots) with swept schedules and sensor noise,
   driven by the same made-up sensors and positions for 60 steps (one run of each cohort failing
