@@ -3,14 +3,16 @@
 Not a test. For each experiment (the default run, one 5-10 run, the paper grid) and thread
 count, in one call:
 
-  physics    the engine's own MuJoCo C Batches stepped alone (`substeps` mj_steps per world,
-             the groups one after another, as the program does), µs per control step
+  physics    the host side of the engine's physics callback alone, on its own Batches: load
+             the rows, command the wheels (random commands: driven chains, as in a run),
+             `substeps` mj_steps per world, read sensors and positions, check for failure;
+             the groups one after another, as the program does; µs per control step
   learning   `runs.act` + `runs.learn` of every run, in one jitted scan over control steps
              with random sensors instead of physics (no callback), and `runs.log` every
              log_every steps: µs per control step
   engine     the whole program: a chunk of control steps, physics through the callback
-  coupling   engine − physics − learning: the callback, the hand-over of commands, sensors,
-             positions, and everything that does not overlap
+  coupling   engine − physics − learning: the program's own work outside both (freezing,
+             binning, the chunk's bookkeeping) and the callback's dispatch
 
 Each figure is the median of --repeats timings of --steps control steps, after one warm-up.
 
@@ -60,14 +62,25 @@ def measure(name: str, threads: int, steps: int, repeats: int) -> dict:
   row = dict(experiment=name, config=path, sets=sets, runs=len(plan.runs), robots=sum(r.robots for r in plan.runs),
              simulator=plan.simulator, threads=threads, steps=steps, repeats=repeats)
 
-  # physics alone: the same Batches, stepped as the callback steps them
-  worlds = [w for w in engine.worlds]
+  # physics alone: the callback's host work for every group, as the program calls it, the wheels
+  # driven by random commands (driven chains cost more than resting ones)
+  from pimax.engine import sim_mujoco
+  rng = np.random.default_rng(0)
+  groups = []
+  for w in engine.worlds:
+    for dev, v in w.host.views.items():
+      n = v.state.shape[0]
+      rows = np.ascontiguousarray(v.state).view(np.uint32).copy()
+      outs = (np.empty_like(rows), np.empty((n, 2 * w.spec.n_robots), np.float32),
+              np.empty((n, w.spec.n_robots, 2), np.float32), np.empty(n, bool))
+      cmds = rng.uniform(-1, 1, (steps, n, 2 * w.spec.n_robots)).astype(np.float32)
+      groups.append((w.host, dev, rows, cmds, np.zeros(n, bool), outs))
 
   def physics():
-    for _ in range(steps):
-      for w in worlds:
-        for b in (v.batch for v in w.host.views.values()):
-          b.step(None, nstep=w.host.substeps)
+    for k in range(steps):
+      for host, dev, rows, cmds, frozen, outs in groups:
+        sim_mujoco._step(host, dev, rows, cmds[k], frozen, *outs)
+        rows[...] = outs[0]
   row["physics_us"] = _time(physics, repeats) / steps * 1e6
 
   # learning alone, per program: act + learn (+ log) in a scan, random sensors

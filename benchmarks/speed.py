@@ -9,8 +9,8 @@ command, the git commit, the CPU (model, cores, caches, flags), the threads, ver
                               chunk measured, then chunks, projected to 10^6 steps with its checkpoints
   paper_grid_wall_s           configs/paper.toml (96 runs) at 10^6 steps, all threads, projected the same way
   paper_grid_physics_only_s   the same runs' MuJoCo C physics alone (the engine's Batches stepped
-                              without learning), projected to 10^6 steps
-  learning_us_per_step        the grid's act + learn + metrics per control step, without physics
+                              without learning, the wheels driven by random commands), projected
+                              to 10^6 steps
   threads, simulator
 and, on a host with a GPU (MJX-Warp installed), in the same call:
   mjx_warp_grid_wall_s        the grid on MJX-Warp (fuse auto: one world), projected the same way
@@ -83,16 +83,23 @@ def engine_rate(exp, threads: int | None, chunks: int = 3, save: bool = True) ->
 
 
 def physics_only(exp, threads: int | None, steps: int = 200) -> float:
-  """µs per control step of the experiment's MuJoCo C Batches stepped alone."""
+  """µs per control step of the experiment's MuJoCo C Batches stepped alone, the wheels driven
+  by random commands (driven chains cost more than resting ones), after 100 driven steps."""
   from pimax.engine import api, program
   engine = program.build(api.make_plan(exp), threads=threads)
-  batches = [(v.batch, w.host.substeps) for w in engine.worlds for v in w.host.views.values()]
-  for b, n in batches:
-    b.step(None, nstep=n)
+  views = [(v, w.host.substeps) for w in engine.worlds for v in w.host.views.values()]
+  rng = np.random.default_rng(0)
+  cmds = [rng.uniform(-1, 1, (steps + 100,) + v.ctrl.shape) * v.v_max for v, _ in views]
+
+  def step(k):
+    for (v, n), c in zip(views, cmds):
+      v.ctrl[:] = c[k]
+      v.batch.step(None, nstep=n)
+  for k in range(100):
+    step(k)
   t0 = time.perf_counter()
-  for _ in range(steps):
-    for b, n in batches:
-      b.step(None, nstep=n)
+  for k in range(100, 100 + steps):
+    step(k)
   return (time.perf_counter() - t0) / steps * 1e6
 
 
