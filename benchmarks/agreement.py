@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import pathlib
-
 import sys
 
 import jax

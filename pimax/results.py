@@ -301,6 +301,11 @@ class Results:
     return self.meta.get("parent")
 
   @property
+  def branch_step(self) -> int:
+    """The parent's step a branch started from (0 for a run from scratch)."""
+    return branch_step(self.meta)
+
+  @property
   def control_dt(self) -> float:
     """Seconds of simulated time per control step."""
     p = self.meta["physics"][0]
@@ -357,6 +362,21 @@ def finite(rows, key) -> np.ndarray:
   return np.array([float(r[key]) if isinstance(r.get(key), (int, float)) else math.nan for r in rows])
 
 
+def branch_step(meta: dict) -> int:
+  """The parent's step a branch started from, from its config.json dict (0 for a run from scratch)."""
+  return (meta.get("parent") or {}).get("step") or 0
+
+
+def _cut(f: pathlib.Path, keys, index) -> None:
+  """Rewrites the .npz ``f`` (atomically) with each of ``keys`` it holds cut to ``index``."""
+  with np.load(f) as z:
+    arrays = {k: z[k] for k in z.files}
+  for k in keys:
+    if k in arrays:
+      arrays[k] = arrays[k][index]
+  _atomic(f, lambda path: _savez(path, arrays))
+
+
 def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectories: int | None = None,
          summary_only: bool = False) -> dict:
   """Keeps what a results directory's figures, report and animation are drawn from, for
@@ -376,12 +396,7 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
       shutil.rmtree(ck)
       removed.append(str(ck.relative_to(d)))
   for f in sorted((d / "analysis").glob("cohort_*.npz")):
-    with np.load(f) as z:
-      arrays = {k: z[k] for k in z.files}
-    for k in ("sensors", "actions", "positions"):
-      if k in arrays:
-        arrays[k] = arrays[k][:keep_runs, :keep_steps]
-    _atomic(f, lambda path, arrays=arrays: _savez(path, arrays))
+    _cut(f, ("sensors", "actions", "positions"), np.s_[:keep_runs, :keep_steps])
     trimmed.append(f"{f.relative_to(d)}: sensors, actions, positions of the first {keep_runs} runs, "
                    f"first {keep_steps} steps")
   for f in sorted(d.glob("cohort_*.npz")):
@@ -389,11 +404,7 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
       f.unlink()
       removed.append(f.name)
     elif trajectories is not None:
-      with np.load(f) as z:
-        arrays = {k: z[k] for k in z.files}
-      for k in ("traj_head", "traj_tail"):
-        arrays[k] = arrays[k][:trajectories]
-      _atomic(f, lambda path, arrays=arrays: _savez(path, arrays))
+      _cut(f, ("traj_head", "traj_tail"), np.s_[:trajectories])
       trimmed.append(f"{f.name}: traj_head, traj_tail of the first {trajectories} run(s) only")
   info = dict(removed=removed, trimmed=trimmed,
               note="what is listed was removed or cut; every other file is as the run wrote it")

@@ -56,7 +56,7 @@ def _finish(engine: program.Engine, state: program.State, streams: list, out: pa
     from pimax.report import figures
     figures.intrinsic_pi(out / "intrinsic_pi.png", cohorts, [sv["pi_log"] for sv in saved],
                          plan.exp.metrics.log_every, plan.cohorts[0].params.control_dt, plan.exp.steps,
-                         (meta.get("parent") or {}).get("step") or 0)
+                         results.branch_step(meta))
   return rows
 
 

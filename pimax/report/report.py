@@ -164,13 +164,12 @@ def _finding_4(res: results.Results, inc: results.Results) -> list[dict]:
 def upscaling(upscaled: results.Results, scratch: results.Results) -> list[dict]:
   """Bin upscaling (proposed in the study, never run there): runs of 2b bins seeded from
   learned b-bin runs against 2b bins from scratch, at equal total control steps."""
-  parent = upscaled.parent or {}
   out = []
   for c in upscaled.cohorts:
     s = scratch.cohort(c.spec.robots, c.spec.control, c.spec.bins)
     if s is None:
       continue
-    total_up = (parent.get("step") or 0) + upscaled.exp.steps
+    total_up = upscaled.branch_step + upscaled.exp.steps
     for key, what in (("intrinsic_pi_final", "final intrinsic PI"), ("recorded_pi_mm", "recorded PI (MM)"),
                       ("windowed_coverage_mean", "windowed coverage")):
       x, y = results.finite(c.rows, key), results.finite(s.rows, key)
@@ -248,7 +247,7 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
 
   fig("intrinsic_pi.png", figures.intrinsic_pi, figs / "intrinsic_pi.png", [c.spec for c in res.cohorts],
       [c.arrays()["intrinsic_pi"] for c in res.cohorts], res.exp.metrics.log_every, res.control_dt, res.exp.steps,
-      (res.parent or {}).get("step") or 0)
+      res.branch_step)
   fig("trajectories.png", figures.trajectories, figs / "trajectories.png", res)
   figures.coverage(figs / "coverage_entropy.png", figs / "windowed_coverage.png", res)
   made += ["coverage_entropy.png", "windowed_coverage.png"]
