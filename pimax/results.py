@@ -297,10 +297,6 @@ class Results:
     return self.meta["layout"].get("simulator", "mjx")
 
   @property
-  def parent(self) -> dict | None:
-    return self.meta.get("parent")
-
-  @property
   def branch_step(self) -> int:
     """The parent's step a branch started from (0 for a run from scratch)."""
     return branch_step(self.meta)
