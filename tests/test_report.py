@@ -237,3 +237,22 @@ def test_slim_can_keep_one_trajectory_per_cohort_or_the_summary_only(studied, tm
   info = results.slim(none, summary_only=True)
   assert not list(none.glob("cohort_*.npz")) and {"cohort_0.npz", "cohort_1.npz"} <= set(info["removed"])
   assert len(results.load(none, arrays=False).rows) == 4
+
+
+def test_sweep_lines_never_pool_configurations_or_other_axes():
+  """A sweep figure draws one line per chain length, control and value of every other axis: a
+  torque sweep over 1-2 and 3-6 at two servo gains is four lines, each the mean of its own seeds
+  with a bootstrap CI around it."""
+  rows = [dict(robots=r, control="split", bins=4, seed=s, **{"physics.torque_limit": t, "physics.servo_gain": g},
+               intrinsic_pi_final=r + 10 * g + t + 0.01 * s, windowed_coverage_mean=1.0 + 0.1 * s)
+          for r in (1, 3) for g in (0.0015, 0.002) for t in (0.001, 0.003) for s in range(4)]
+  lines = figures.sweep_lines(rows, "physics.torque_limit", ["physics.torque_limit", "physics.servo_gain"])
+  assert sorted(lines) == ["robots 1, servo_gain 0.0015", "robots 1, servo_gain 0.002",
+                           "robots 3, servo_gain 0.0015", "robots 3, servo_gain 0.002"]
+  xs, mean, lo, hi = lines["robots 3, servo_gain 0.002"]["intrinsic_pi_final"]
+  np.testing.assert_allclose(xs, [0.001, 0.003])
+  np.testing.assert_allclose(mean, [3 + 0.02 + 0.001 + 0.015, 3 + 0.02 + 0.003 + 0.015])
+  assert np.all(lo < mean) and np.all(mean < hi) and np.all(hi - lo < 0.05)
+  one = figures.sweep_lines([r for r in rows if r["robots"] == 1 and r["physics.servo_gain"] == 0.002],
+                            "physics.torque_limit", ["physics.torque_limit", "physics.servo_gain"])
+  assert list(one) == ["split"]

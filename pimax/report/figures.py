@@ -200,25 +200,47 @@ def transients(path, analysis: results.Results, steps: int = 150):
   _save(fig, path)
 
 
-def sweep(path, rows, key: str, xlabel: str, log: bool = False):
-  """Final intrinsic PI and windowed coverage against a swept value, per control mode."""
-  p = plt()
-  fig, axes = p.subplots(1, 2, figsize=(9.5, 3.5), layout="constrained")
-  for control in sorted({r["control"] for r in rows}):
-    sub = [r for r in rows if r["control"] == control]
+def sweep_lines(rows, key: str, by=()) -> dict:
+  """The lines of a sweep figure: one per configuration (robots, control, bins, unless swept as
+  `key`) and per value of every other axis in `by`, never pooled over any of them. Each maps
+  the x values to the mean over seeds of final intrinsic PI and windowed coverage with the 95 %
+  bootstrap CI of the mean: {label: {metric: (xs, means, lows, highs)}}. A label names only the
+  keys whose value differs between lines."""
+  group_keys = [k for k in ("robots", "control", "bins", *by) if k != key]
+  def ident(r):
+    return tuple(r[k] for k in group_keys)
+  def order(g):
+    return tuple((0, float(v), "") if isinstance(v, (int, float)) else (1, 0.0, str(v)) for v in g)
+  groups = sorted({ident(r) for r in rows}, key=order)
+  varies = [i for i in range(len(group_keys)) if len({g[i] for g in groups}) > 1]
+  lines = {}
+  for g in groups:
+    sub = [r for r in rows if ident(r) == g]
     xs = sorted({float(r[key]) for r in sub})
+    label = ", ".join(f"{group_keys[i].split('.')[-1]} {g[i]}" for i in varies) or str(g[group_keys.index("control")])
+    lines[label] = {}
+    for metric in ("intrinsic_pi_final", "windowed_coverage_mean"):
+      ys = [results.finite([r for r in sub if float(r[key]) == x], metric) for x in xs]
+      cis = np.array([stats.bootstrap_ci(y) for y in ys]).reshape(len(xs), 2)
+      lines[label][metric] = (np.array(xs), np.array([np.nanmean(y) for y in ys]), cis[:, 0], cis[:, 1])
+  return lines
+
+
+def sweep(path, rows, key: str, xlabel: str, log: bool = False, by=()):
+  """Final intrinsic PI and windowed coverage against a swept value: mean over seeds and its 95 %
+  bootstrap CI, one line per configuration and per value of the other axes `by` (sweep_lines)."""
+  p = plt()
+  fig, axes = p.subplots(1, 2, figsize=(10.5, 3.8), layout="constrained")
+  for label, line in sweep_lines(rows, key, by).items():
     for ax, metric, ylabel in ((axes[0], "intrinsic_pi_final", "final intrinsic PI [bits]"),
                                (axes[1], "windowed_coverage_mean", "mean windowed coverage [bits]")):
-      ys = [results.finite([r for r in sub if float(r[key]) == x], metric) for x in xs]
-      med = np.array([np.nanmedian(y) for y in ys])
-      lo = np.array([np.nanpercentile(y, 25) for y in ys])
-      hi = np.array([np.nanpercentile(y, 75) for y in ys])
-      ax.errorbar(xs, med, yerr=[med - lo, hi - med], marker="o", capsize=3,
-                  label=f"{control}: median, interquartile range")
+      xs, mean, lo, hi = line[metric]
+      err = np.nan_to_num(np.array([mean - lo, hi - mean]), nan=0.0)
+      ax.errorbar(xs, mean, yerr=err, marker="o", capsize=3, label=label)
       ax.set(xlabel=xlabel, ylabel=ylabel)
       if log:
         ax.set_xscale("log")
-  axes[0].legend(fontsize=7)
+  axes[0].legend(fontsize=7, title="mean over seeds, 95 % CI", title_fontsize=7)
   _save(fig, path)
 
 

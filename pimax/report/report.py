@@ -257,16 +257,20 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   if analysis is not None:
     fig("transients.png", figures.transients, figs / "transients.png", analysis)
   rows = [dict(r) for r in res.rows]
+  swept = list(res.swept)
   if len(res.exp.bins) > 1:
-    fig("sweep_bins.png", figures.sweep, figs / "sweep_bins.png", rows, "bins", "bins per sensor and action", True)
+    fig("sweep_bins.png", figures.sweep, figs / "sweep_bins.png", rows, "bins", "bins per sensor and action", True,
+        swept)
   if len(res.exp.robots) > 2:
-    fig("sweep_chain_length.png", figures.sweep, figs / "sweep_chain_length.png", rows, "robots", "robots in the chain")
-  for key, values in res.swept.items():
-    fig(f"sweep_{key}.png", figures.sweep, figs / f"sweep_{key}.png", rows, key, key)
+    fig("sweep_chain_length.png", figures.sweep, figs / "sweep_chain_length.png", rows, "robots",
+        "robots in the chain", False, swept)
+  for key in swept:
+    fig(f"sweep_{key}.png", figures.sweep, figs / f"sweep_{key}.png", rows, key, key, False, swept)
   if res.exp.physics_axes():
-    _lags(res)
+    _lags(res)  # the lag is a function of all physics axes together: one line over all of them
     fig("sweep_wheel_lag.png", figures.sweep, figs / "sweep_wheel_lag.png", list(res.rows), "wheel_lag",
-        "wheel lag: fraction of a command step\ncovered in one control period")
+        "wheel lag: fraction of a command step\ncovered in one control period", False,
+        [k for k in swept if not k.startswith("physics.")])
   if len(res.exp.seed_list) >= 64:
     figures.seeds(figs / "seeds_pi_hist.png", figs / "seeds_ci.png", res.rows)
     made += ["seeds_pi_hist.png", "seeds_ci.png"]
