@@ -212,11 +212,10 @@ def table(res: results.Results) -> str:
 def _lags(res: results.Results) -> None:
   """Adds each row's wheel lag (from config.json's physics points) as a 'wheel_lag' column."""
   axes = res.exp.physics_axes()
-  points = res.exp.physics_points()
-  for r in res.rows:
-    want = {k: r[f"physics.{k}"] for k in axes}
-    i = next(i for i, p in enumerate(points) if all(np.isclose(float(dict(p)[k]), float(v)) for k, v in want.items()))
-    r["wheel_lag"] = res.meta["physics"][i]["wheel_lag"]
+  for r in res.rows:  # matched by value: config.json's order of points need not be the sweep's
+    want = {k: float(r[f"physics.{k}"]) for k in axes}
+    p = next(p for p in res.meta["physics"] if all(np.isclose(float(p[k]), v) for k, v in want.items()))
+    r["wheel_lag"] = p["wheel_lag"]
 
 
 def _where(res: results.Results) -> str:
