@@ -65,6 +65,18 @@ def test_learning_values_sweep_like_physics():
   assert [r.seed for r in plan.runs[:2]] == [0, 1]  # seeds vary fastest
 
 
+def test_an_experiment_read_back_from_config_json_has_the_same_runs_in_the_same_order():
+  """config.json is written with sorted keys; a sweep over two physics axes given in the file in
+  another order (sweeps/embodiment.toml: torque_limit, then servo_gain) must still read back as
+  the same physics points and runs, or `pimax resume` refuses it and reports pair runs with the
+  wrong points."""
+  import json
+  exp = config.load(ROOT / "sweeps" / "embodiment.toml")
+  back = config.from_dict(json.loads(config.dumps(exp.to_dict())))
+  assert back.physics_points() == exp.physics_points() and back.runs() == exp.runs()
+  assert [dict(p)["torque_limit"] for p in exp.physics_points()[:2]] == [0.0012, 0.0018]  # servo_gain outer
+
+
 def test_fuse_modes_group_cohorts_into_worlds():
   base = dict(robots=[1, 3], control=["split", "combined"], seeds=2)
   groups = lambda fuse, **kw: [(g.chains, [[plan.cohorts[c].label for c in s] for s in g.slots])

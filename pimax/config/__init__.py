@@ -64,11 +64,13 @@ def _frozen(value):
 
 
 def _build(data: dict) -> Experiment:
-  """A frozen Experiment from a merged plain dict."""
+  """A frozen Experiment from a merged plain dict. The [physics] table is kept sorted by field, so
+  the physics points (and the runs) come in one order whether the experiment was read from its
+  file or from config.json (written with sorted keys)."""
   kw = {k: _frozen(v) for k, v in data.items() if k not in ("learning", "metrics", "init", "physics")}
   return Experiment(**kw, learning=Learning(**{k: _frozen(v) for k, v in data["learning"].items()}),
                     metrics=Metrics(**data["metrics"]), init=Init(**data["init"]),
-                    physics=tuple((k, _frozen(v)) for k, v in data["physics"].items()))
+                    physics=tuple(sorted((k, _frozen(v)) for k, v in data["physics"].items())))
 
 
 def parse_set(item: str) -> dict:

@@ -212,7 +212,7 @@ def table(res: results.Results) -> str:
 def _lags(res: results.Results) -> None:
   """Adds each row's wheel lag (from config.json's physics points) as a 'wheel_lag' column."""
   axes = res.exp.physics_axes()
-  for r in res.rows:  # matched by value: config.json's order of points need not be the sweep's
+  for r in res.rows:  # by value: directories from before the points' order was fixed list them in the file's order
     want = {k: float(r[f"physics.{k}"]) for k in axes}
     p = next(p for p in res.meta["physics"] if all(np.isclose(float(p[k]), v) for k, v in want.items()))
     r["wheel_lag"] = p["wheel_lag"]
