@@ -218,9 +218,10 @@ def sweep_lines(rows, key: str, by=()) -> dict:
     sub = [r for r in rows if ident(r) == g]
     xs = sorted({float(r[key]) for r in sub})
     label = ", ".join(f"{group_keys[i].split('.')[-1]} {g[i]}" for i in varies) or str(g[group_keys.index("control")])
+    at = [[r for r in sub if float(r[key]) == x] for x in xs]
     lines[label] = {}
     for metric in ("intrinsic_pi_final", "windowed_coverage_mean"):
-      ys = [results.finite([r for r in sub if float(r[key]) == x], metric) for x in xs]
+      ys = [results.finite(rows_x, metric) for rows_x in at]
       cis = np.array([stats.bootstrap_ci(y) for y in ys]).reshape(len(xs), 2)
       lines[label][metric] = (np.array(xs), np.array([np.nanmean(y) for y in ys]), cis[:, 0], cis[:, 1])
   return lines
