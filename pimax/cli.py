@@ -73,6 +73,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="results of an upscaling branch (bins 2b from b), compared with --scratch")
   rep.add_argument("--scratch", type=pathlib.Path, default=None,
                    help="the same configurations at 2b bins from scratch, for --upscaled")
+  rep.add_argument("--with", dest="joined", type=pathlib.Path, action="append", default=[], metavar="OTHER",
+                   help="a directory that ran other configurations of the same experiment apart (its chain "
+                        "lengths on another machine, say): reported with DIR as one experiment; repeatable")
 
   ani = sub.add_parser("animate", help="a GIF of learned chains seen from above (from DIR/analysis)",
                        formatter_class=fmt)
@@ -162,7 +165,7 @@ def _dispatch(args) -> int:
                    args.dir / "analysis", args.steps)
   if args.cmd == "report":
     from pimax.report import report
-    out = report.report(args.dir, args.incremental, args.upscaled, args.scratch)
+    out = report.report(args.dir, args.incremental, args.upscaled, args.scratch, tuple(args.joined))
     for f in out["findings"]:
       print(f"{'HELD    ' if f['held'] else 'NOT HELD'}  {f['finding']}  ({f['summary']})")
     print(f"wrote {args.dir}/report.md, findings.json, figures/ ({len(out['figures'])} figures)")

@@ -353,6 +353,43 @@ def load(d: pathlib.Path, arrays: bool = True) -> Results:
   return Results(dir=d, exp=exp, meta=meta, rows=tuple(rows), cohorts=cohorts)
 
 
+# what may differ between directories that `join` makes one experiment of: the configurations each
+# ran, its name, and how it was chunked and checkpointed (none of which changes a run's numbers)
+JOINABLE = ("name", "robots", "control", "bins", "chunk", "checkpoint_every", "keep_checkpoints", "keep_period")
+
+
+def join(first: Results, *others: Results) -> Results:
+  """One experiment of directories that ran parts of it apart (a sweep's chain lengths on two
+  machines, say): every configuration of each, their rows and cohorts, in the order the whole
+  experiment would list them. They must agree on everything but `JOINABLE` (seeds, steps,
+  physics points by value, learning, metrics, simulator) and hold no configuration twice; the
+  result lives at ``first.dir`` (its config.json, timing and analysis run)."""
+  parts = (first,) + others
+  base = {k: v for k, v in first.exp.to_dict().items() if k not in JOINABLE + ("physics",)}
+  for o in others:
+    here = {k: v for k, v in o.exp.to_dict().items() if k not in JOINABLE + ("physics",)}
+    diff = sorted(k for k in base.keys() | here.keys() if base.get(k) != here.get(k))
+    if dict(first.exp.physics) != dict(o.exp.physics):
+      diff.append("physics")
+    if o.simulator != first.simulator:
+      diff.append(f"the simulator that ran ({first.simulator} vs {o.simulator})")
+    if diff:
+      raise NotResults(f"{o.dir} cannot join {first.dir}: they differ in {', '.join(diff)}; only "
+                       f"{', '.join(JOINABLE)} may differ")
+  keys = [(c.spec.robots, c.spec.control, c.spec.bins) for r in parts for c in r.cohorts]
+  twice = sorted({k for k in keys if keys.count(k) > 1})
+  if twice:
+    raise NotResults(f"{', '.join(cfg.label(*k) for k in twice)}: in more than one of "
+                     f"{', '.join(str(r.dir) for r in parts)}; each configuration may come from one directory")
+  controls = tuple(dict.fromkeys(c for r in parts for c in r.exp.control))  # in order of first appearance
+  exp = dataclasses.replace(first.exp, robots=tuple(sorted({v for r in parts for v in r.exp.robots})),
+                            control=controls, bins=tuple(sorted({v for r in parts for v in r.exp.bins})))
+  order = lambda c: (exp.robots.index(c.spec.robots), exp.control.index(c.spec.control), exp.bins.index(c.spec.bins))
+  cohorts = tuple(sorted((c for r in parts for c in r.cohorts), key=order))
+  return Results(dir=first.dir, exp=exp, meta=first.meta, rows=tuple(row for c in cohorts for row in c.rows),
+                 cohorts=cohorts)
+
+
 def finite(rows, key) -> np.ndarray:
   """The values of one summary column as floats (NaN where empty or failed)."""
   return np.array([float(r[key]) if isinstance(r.get(key), (int, float)) else math.nan for r in rows])

@@ -16,12 +16,13 @@ from tests.helpers import TOY, npz
 LOGS = 4
 
 
-def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0, torque=None, frozen=False):
+def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0, torque=None, frozen=False,
+               robots=(1, 3), control=("split", "combined")):
   """A results directory written through `results.write` from made-up arrays: 1-2, 1-1, 3-6,
-  3-3 with 8 seeds; intrinsic PI that rises (or falls), 1-2 ending at ``single_pi`` bits,
+  3-3 (or ``robots`` × ``control``) with 8 seeds; intrinsic PI that rises (or falls), 1-2 ending at ``single_pi`` bits,
   windowed coverage ``split_cov`` (split) and ``combined_cov`` (combined) plus noise; with
   ``torque`` a physics sweep of those torque limits, where only the first point rises."""
-  data = dict(name="syn", robots=[1, 3], control=["split", "combined"], seeds=8, steps=400, chunk=100,
+  data = dict(name="syn", robots=list(robots), control=list(control), seeds=8, steps=400, chunk=100,
               checkpoint_every=400, metrics=dict(log_every=100, coverage_window=100, record_window=400,
                                                  traj_head=10, traj_tail=10, null_shifts=3),
               learning=dict(frozen=frozen))
@@ -30,8 +31,8 @@ def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0,
   exp = config.from_dict(data)
   meta = dict(schema_version=config.SCHEMA_VERSION, experiment=exp.to_dict(),
               layout=dict(simulator="mujoco", backend="cpu", device_count=1),
-              physics=[dict(timestep=0.01, substeps=10, arena_side=8.0, wheel_lag=0.5 + 0.1 * i)
-                       for i in range(len(exp.physics_points()))], software=dict(device="cpu"))
+              physics=[dict(point, timestep=0.01, substeps=10, arena_side=8.0, wheel_lag=0.5 + 0.1 * i)
+                       for i, point in enumerate(exp.physics_points())], software=dict(device="cpu"))
   results.write_config(d, meta)
   cohorts = results.cohorts_of(exp, meta)
   rng = np.random.default_rng(0)
@@ -95,6 +96,30 @@ def test_a_physics_sweep_is_reported_per_point_and_an_analysis_run_for_explorati
   assert labels[:2] == ["1-2, torque_limit=0.002", "1-2, torque_limit=0.004"] and len(labels) == 8
   frozen = report.findings(_synthetic(tmp_path / "d", frozen=True))
   assert {f["finding"][:2] for f in frozen} == {"3:"}
+
+
+def test_directories_that_ran_parts_of_a_sweep_apart_are_reported_as_one(tmp_path):
+  torque = [0.002, 0.004]
+  single = _synthetic(tmp_path / "single", robots=[1], control=["split"], split_cov=2.0, torque=torque)
+  chains = _synthetic(tmp_path / "chains", robots=[3], control=["split"], split_cov=3.0, torque=torque)
+  vs = "3: 3-6 explores more than 1-2 (windowed coverage entropy)"
+  assert not any(f["finding"].startswith(vs) for f in report.findings(chains))  # no 1-2 to compare with
+  joined = results.join(chains, single)
+  assert [c.label for c in joined.cohorts] == ["1-2", "3-6"] and joined.exp.robots == (1, 3)
+  assert len(joined.rows) == 32 and joined.dir == chains.dir
+  held = _held(report.findings(joined))
+  assert held[f"{vs} (torque_limit=0.002)"] and held[f"{vs} (torque_limit=0.004)"]
+  assert held["2: the single robot with split control (1-2) gets close to its bound log2 4 (torque_limit=0.002)"]
+  from pimax import cli
+  assert cli.main(["report", str(chains.dir), "--with", str(single.dir)]) == 0
+  assert _held(json.loads((chains.dir / "findings.json").read_text())) == held
+  md = (chains.dir / "report.md").read_text()
+  assert "| 1-2, torque_limit=0.002 | 8 |" in md and f"from {single.dir}" in md
+  other = _synthetic(tmp_path / "other", robots=[1], control=["split"], torque=[0.002])
+  with pytest.raises(results.NotResults, match="they differ in physics; only name, robots"):
+    results.join(chains, other)
+  with pytest.raises(results.NotResults, match="1-2: in more than one of"):
+    results.join(single, single)
 
 
 def test_figures_plot_the_data_they_are_given(tmp_path, monkeypatch):
