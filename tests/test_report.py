@@ -133,6 +133,11 @@ def test_figures_plot_the_data_they_are_given(tmp_path, monkeypatch):
   np.testing.assert_allclose(median.get_ydata(), np.nanmedian(pi[0].mean(-1), 0), rtol=1e-6)
   np.testing.assert_allclose(median.get_xdata(), np.arange(1, LOGS + 1) * 100 * 0.1 / 60)  # minutes
   assert ax.get_ylim()[1] == pytest.approx(math.log2(4) * 1.08)
+  assert ax.get_title() == "1-2: 8 seeds, bound 2.00 bits"
+  swept = _synthetic(tmp_path / "e2", torque=[0.002, 0.004])  # a sweep's points share a cohort: pooled runs
+  figures.intrinsic_pi(tmp_path / "x2.png", [c.spec for c in swept.cohorts],
+                       [c.arrays()["intrinsic_pi"] for c in swept.cohorts], 100, 0.1, 400)
+  assert drawn[-1].axes[0].get_title() == "1-2: 16 runs (8 seeds × 2 points of the sweep, pooled), bound 2.00 bits"
   figures.recorded_pi(tmp_path / "y.png", res)
   from matplotlib.container import BarContainer
   bars = [b for b in drawn[-1].axes[0].containers if isinstance(b, BarContainer)]

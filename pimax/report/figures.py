@@ -63,16 +63,19 @@ def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, step
     mean = pi.mean(-1)  # (runs, L): mean over controllers
     bound = c.bound
     seed = int(c.runs[0].seed)
+    seeds = len({r.seed for r in c.runs})
+    over = "seeds" if seeds == len(mean) else "runs"  # a sweep's points pooled: say so
     for ax, keep in zip(panels, (np.ones_like(t, bool), t <= 5.0)):
       for k in range(pi.shape[2]):
         ax.plot(t[keep], pi[0, keep, k], color="0.65", lw=0.6, label=f"each controller of seed {seed}" if k == 0 else None)
-      ax.plot(t[keep], np.nanmedian(mean, 0)[keep], color="k", lw=1.5, label="mean over controllers, median over seeds")
+      ax.plot(t[keep], np.nanmedian(mean, 0)[keep], color="k", lw=1.5, label=f"mean over controllers, median over {over}")
       if len(mean) > 1:
         ax.fill_between(t[keep], np.nanpercentile(mean, 10, 0)[keep], np.nanpercentile(mean, 90, 0)[keep],
-                        color="k", alpha=0.15, lw=0, label="10-90 % of seeds")
+                        color="k", alpha=0.15, lw=0, label=f"10-90 % of {over}")
       ax.axhline(bound, color="tab:red", ls="--", lw=0.8, label="bound log2 S (S sensor states)")
       ax.set(ylabel="intrinsic PI [bits]", ylim=(0, bound * 1.08), xlabel="simulated time [min]")
-    panels[0].set_title(f"{c.label}: {len(mean)} seeds, bound {bound:.2f} bits")
+    pooled = "" if over == "seeds" else f" ({seeds} seeds × {len(mean) // seeds} points of the sweep, pooled)"
+    panels[0].set_title(f"{c.label}: {len(mean)} {over}{pooled}, bound {bound:.2f} bits", fontsize=10 if pooled else None)
     if zoom:
       panels[1].set_title("the first 5 minutes" + (f" after the branch at step {after_step:,}" if after_step else ""),
                           fontsize=9)

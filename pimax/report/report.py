@@ -283,11 +283,11 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   (res.dir / "findings.json").write_text(json.dumps(found, indent=2))
   steps, dt = res.exp.steps, res.control_dt
   layout = res.layout
-  where = "; ".join(f"{', '.join(c.label for c in p.cohorts)}" + (f" from {p.dir}" if joined else "") +
-                    f": {_where(p)}" for p in parts)
+  where = _where(res) if not joined else "; ".join(f"{', '.join(c.label for c in p.cohorts)} from {p.dir}: {_where(p)}"
+                                                    for p in parts)
   md = [f"# {res.exp.name}: report", "",
         f"{len(res.rows)} runs, {steps:,} control steps each ({steps * dt / 3600:.2f} simulated hours at "
-        f"{dt:g} s per control step); {where}. {sum(r['status'] == 'failed' for r in res.rows)} run(s) "
+        f"{dt:g} s per control step){';' if joined else ','} {where}. {sum(r['status'] == 'failed' for r in res.rows)} run(s) "
         f"failed.", "",
         "## Final values (mean ± sd over seeds; CI: 95 % bootstrap of the mean)", "", table(res), "",
         "Recorded PI: plug-in and Miller–Madow I(X_t; X_t+1) per robot over the last "
