@@ -61,19 +61,9 @@ def init(n_s: int, n_a: int, dtype=jnp.float32) -> LearnerState:
   )
 
 
-def _sum_last(x: jax.Array, keepdims: bool = False) -> jax.Array:
-  """The sum over the last axis, left to right in elementwise adds. XLA's CPU reductions and
-  contractions round differently with the batch a `vmap` gives them (a run's numbers would
-  depend on which runs share its batch); a chain of adds of slices rounds the same at any batch."""
-  out = x[..., 0]
-  for i in range(1, x.shape[-1]):
-    out = out + x[..., i]
-  return out[..., None] if keepdims else out
-
-
 def transition(alpha: jax.Array, delta: jax.Array) -> jax.Array:
   """q(s'|s) = sum_a alpha(a|s) delta(s'|s,a); shape (S, S)."""
-  return _sum_last(jnp.swapaxes(alpha[:, :, None] * delta, 1, 2))
+  return jnp.einsum("sa,sat->st", alpha, delta)
 
 
 def policy_gradient(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
@@ -83,10 +73,10 @@ def policy_gradient(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Arr
   p and delta held fixed (method §1). Shape (S, A).
   """
   q = transition(alpha, delta)
-  r = _sum_last((p[:, None] * q).T)
+  r = p @ q
   ratio = jnp.where(q > 0, q, 1.0) / jnp.where(r > 0, r, 1.0)[None, :]
   log_ratio = jnp.where(q > 0, jnp.log2(ratio), 0.0)  # (S, S')
-  return p[:, None] * _sum_last(delta * log_ratio[:, None, :])
+  return p[:, None] * jnp.einsum("sat,st->sa", delta, log_ratio)
 
 
 def pi_of(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
@@ -96,10 +86,10 @@ def pi_of(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
   the difference of two entropies of a few bits loses ~1e-5 of a PI of 0.1 bits in float32.
   """
   q = transition(alpha, delta)
+  r = p @ q
   joint = p[:, None] * q
-  r = _sum_last(joint.T)
   ratio = jnp.where(q > 0, q, 1.0) / jnp.where(r > 0, r, 1.0)[None, :]
-  return _sum_last(_sum_last(xlogy(joint, ratio))) / LN2
+  return jnp.sum(xlogy(joint, ratio)) / LN2
 
 
 def intrinsic_pi(state: LearnerState) -> jax.Array:
@@ -139,7 +129,7 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True) -> L
 
   alpha = state.alpha
   f = policy_gradient(p, delta, alpha)
-  mean_f = _sum_last(alpha * f, keepdims=True)
+  mean_f = jnp.sum(alpha * f, axis=-1, keepdims=True)
   alpha = alpha + jnp.asarray(eta, dtype) * alpha * (f - mean_f)
   alpha = clamp_rows(alpha, floor)
 
@@ -160,10 +150,10 @@ def clamp_rows(alpha: jax.Array, floor) -> jax.Array:
   eta overshot; a row with nothing to clamp is only divided by its sum.
   """
   x = jnp.maximum(alpha, floor)
-  plain = x / _sum_last(x, keepdims=True)
+  plain = x / jnp.sum(x, axis=-1, keepdims=True)
   excess = x - floor
   free = 1.0 - floor * alpha.shape[-1]
-  pinned = floor + excess * (free / _sum_last(excess, keepdims=True))
+  pinned = floor + excess * (free / jnp.sum(excess, axis=-1, keepdims=True))
   # Plain division where nothing was clamped: subtracting and re-adding the
   # floor costs two roundings a step, which bias float32 alpha over 10^3 steps.
   return jnp.where(jnp.any(alpha < floor, axis=-1, keepdims=True), pinned, plain)

@@ -3,8 +3,8 @@
 MJX: a batch per chain length ("length") and every chain length in one MJX world ("world") agree to
 float32 rounding (a larger batch rounds differently, chains sharing a world share the
 solver's convergence test). MuJoCo C: every simulation is its own, so a program per cohort and
-one program for every cohort ("length") give bit-identical runs (at the grid's size too: the rule's sums
-are written so, tests/test_rule.py).
+one program for every cohort ("length") give bit-identical runs in these small layouts (at the
+grid's size the batched learning's rounding can depend on what shares its batch: README).
 """
 
 import numpy as np

@@ -189,27 +189,3 @@ def test_clamped_steps_match_reference_float64():
     want = ref.arrays()["alpha"]
     assert np.isclose(want.min(), 1e-6), "test too weak: the floor was never hit"
     np.testing.assert_allclose(np.asarray(got.alpha), want, rtol=1e-9, atol=1e-14)
-
-
-@pytest.mark.parametrize("n_s", [4, 16])
-def test_a_controllers_numbers_do_not_depend_on_the_batch_it_is_vmapped_in(n_s):
-  """The engine updates every controller of a (control, bins) part in one vmapped update: the
-  first controllers of a batch of 288 (the grid's split controllers) get bit for bit what they
-  get in a batch of 2 or 16. XLA's CPU reductions and contractions round by batch; the rule's
-  sums are written as adds that do not."""
-  n = 288
-  rng = np.random.default_rng(3)
-  norm = lambda x: (x / x.sum(-1, keepdims=True)).astype(np.float32)
-  base = jax.vmap(lambda _: rule.init(n_s, n_s))(jnp.arange(n))
-  st = rule.LearnerState(p=jnp.asarray(norm(rng.random((n, n_s)))), delta=jnp.asarray(norm(rng.random((n, n_s, n_s, n_s)))),
-                         alpha=jnp.asarray(norm(rng.random((n, n_s, n_s)))), n=base.n + 50, n_sa=base.n_sa + 3)
-  s, a, s_next = (jnp.asarray(rng.integers(0, n_s, n)) for _ in range(3))
-  step = jax.jit(jax.vmap(lambda st, s, a, sn: rule.update(st, s, a, sn, jnp.float32(0.05))))
-  pi = jax.jit(jax.vmap(rule.intrinsic_pi))
-  full, full_pi = step(st, s, a, s_next), pi(st)
-  for k in (2, 16):
-    part = jax.tree.map(lambda x: x[:k], st)
-    got = step(part, s[:k], a[:k], s_next[:k])
-    for name in ("p", "delta", "alpha"):
-      np.testing.assert_array_equal(getattr(got, name), getattr(full, name)[:k], err_msg=f"{name}, batch {k}")
-    np.testing.assert_array_equal(pi(part), full_pi[:k], err_msg=f"intrinsic PI, batch {k}")
