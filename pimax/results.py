@@ -365,9 +365,10 @@ def join(first: Results, *others: Results) -> Results:
   physics points by value, learning, metrics, simulator) and hold no configuration twice; the
   result lives at ``first.dir`` (its config.json, timing and analysis run)."""
   parts = (first,) + others
-  base = {k: v for k, v in first.exp.to_dict().items() if k not in JOINABLE + ("physics",)}
+  fixed = lambda r: {k: v for k, v in r.exp.to_dict().items() if k not in JOINABLE + ("physics",)}
+  base = fixed(first)
   for o in others:
-    here = {k: v for k, v in o.exp.to_dict().items() if k not in JOINABLE + ("physics",)}
+    here = fixed(o)
     diff = sorted(k for k in base.keys() | here.keys() if base.get(k) != here.get(k))
     if dict(first.exp.physics) != dict(o.exp.physics):
       diff.append("physics")

@@ -286,3 +286,17 @@ def test_sweep_lines_never_pool_configurations_or_other_axes():
   one = figures.sweep_lines([r for r in rows if r["robots"] == 1 and r["physics.servo_gain"] == 0.002],
                             "physics.torque_limit", ["physics.torque_limit", "physics.servo_gain"])
   assert list(one) == ["split"]
+
+
+def test_a_log_scaled_sweep_is_labelled_at_the_swept_values(tmp_path, monkeypatch):
+  """The bins sweep's axis is logarithmic: its ticks are the bin counts as given (3, 4, ..., 30),
+  not matplotlib's 3×10^0 and unlabelled minor ticks."""
+  drawn = []
+  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  rows = [dict(robots=1, control="split", bins=b, seed=s, intrinsic_pi_final=1.0 + 0.01 * s,
+               windowed_coverage_mean=2.0) for b in (3, 4, 8, 30) for s in range(3)]
+  figures.sweep(tmp_path / "s.png", rows, "bins", "bins", True)
+  for ax in drawn[-1].axes:
+    assert ax.get_xscale() == "log"
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["3", "4", "8", "30"]
+    assert list(ax.get_xticks(minor=True)) == []

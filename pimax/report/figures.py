@@ -235,15 +235,20 @@ def sweep(path, rows, key: str, xlabel: str, log: bool = False, by=()):
   bootstrap CI, one line per configuration and per value of the other axes `by` (sweep_lines)."""
   p = plt()
   fig, axes = p.subplots(1, 2, figsize=(10.5, 3.8), layout="constrained")
-  for label, line in sweep_lines(rows, key, by).items():
+  lines = sweep_lines(rows, key, by)
+  for label, line in lines.items():
     for ax, metric, ylabel in ((axes[0], "intrinsic_pi_final", "final intrinsic PI [bits]"),
                                (axes[1], "windowed_coverage_mean", "mean windowed coverage [bits]")):
       xs, mean, lo, hi = line[metric]
       err = np.nan_to_num(np.array([mean - lo, hi - mean]), nan=0.0)
       ax.errorbar(xs, mean, yerr=err, marker="o", capsize=3, label=label)
       ax.set(xlabel=xlabel, ylabel=ylabel)
-      if log:
-        ax.set_xscale("log")
+  if log:  # ticks at the swept values, written as they were given (not 3×10^0)
+    ticks = sorted({float(x) for line in lines.values() for x in line["intrinsic_pi_final"][0]})
+    for ax in axes:
+      ax.set_xscale("log")
+      ax.minorticks_off()
+      ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
   axes[0].legend(fontsize=7, title="mean over seeds, 95 % CI", title_fontsize=7)
   _save(fig, path)
 
