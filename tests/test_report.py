@@ -288,9 +288,9 @@ def test_sweep_lines_never_pool_configurations_or_other_axes():
   assert list(one) == ["split"]
 
 
-def test_a_log_scaled_sweep_is_labelled_at_the_swept_values(tmp_path, monkeypatch):
+def test_a_sweep_over_counts_is_labelled_at_the_swept_values(tmp_path, monkeypatch):
   """The bins sweep's axis is logarithmic: its ticks are the bin counts as given (3, 4, ..., 30),
-  not matplotlib's 3×10^0 and unlabelled minor ticks."""
+  not matplotlib's 3×10^0 and unlabelled minor ticks; the chain length's (linear) are whole robots."""
   drawn = []
   monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
   rows = [dict(robots=1, control="split", bins=b, seed=s, intrinsic_pi_final=1.0 + 0.01 * s,
@@ -300,3 +300,6 @@ def test_a_log_scaled_sweep_is_labelled_at_the_swept_values(tmp_path, monkeypatc
     assert ax.get_xscale() == "log"
     assert [t.get_text() for t in ax.get_xticklabels()] == ["3", "4", "8", "30"]
     assert list(ax.get_xticks(minor=True)) == []
+  chains = [dict(r, robots=r["bins"] // 3, bins=4) for r in rows]  # a count on a linear axis: no 1.5 robots
+  figures.sweep(tmp_path / "c.png", chains, "robots", "robots")
+  assert [t.get_text() for t in drawn[-1].axes[0].get_xticklabels()] == ["1", "2", "10"]

@@ -243,11 +243,12 @@ def sweep(path, rows, key: str, xlabel: str, log: bool = False, by=()):
       err = np.nan_to_num(np.array([mean - lo, hi - mean]), nan=0.0)
       ax.errorbar(xs, mean, yerr=err, marker="o", capsize=3, label=label)
       ax.set(xlabel=xlabel, ylabel=ylabel)
-  if log:  # ticks at the swept values, written as they were given (not 3×10^0)
-    ticks = sorted({float(x) for line in lines.values() for x in line["intrinsic_pi_final"][0]})
-    for ax in axes:
+  ticks = sorted({float(x) for line in lines.values() for x in line["intrinsic_pi_final"][0]})
+  for ax in axes:
+    if log:
       ax.set_xscale("log")
       ax.minorticks_off()
+    if log or all(t.is_integer() for t in ticks):  # counts (bins, robots) at the values swept, as given
       ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
   axes[0].legend(fontsize=7, title="mean over seeds, 95 % CI", title_fontsize=7)
   _save(fig, path)
