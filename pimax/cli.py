@@ -95,6 +95,8 @@ def _parser() -> argparse.ArgumentParser:
   slim.add_argument("--trajectories", type=int, default=None, metavar="N",
                     help="keep each cohort's centre-robot paths of its first N runs only (default: all)")
   slim.add_argument("--summary-only", action="store_true", help="drop the cohort arrays too (tables, not figures)")
+  slim.add_argument("--drop-model", action="store_true",
+                    help="drop each controller's learned transition model (delta, the largest table; no figure reads it)")
 
   tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)
   tab.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/tabular"), help="results directory")
@@ -177,7 +179,8 @@ def _dispatch(args) -> int:
     return 0
   if args.cmd == "slim":
     from pimax import results
-    info = results.slim(args.dir, args.keep_runs, args.keep_steps, args.trajectories, args.summary_only)
+    info = results.slim(args.dir, args.keep_runs, args.keep_steps, args.trajectories, args.summary_only,
+                        model=not args.drop_model)
     print(f"{args.dir}: removed {', '.join(info['removed']) or 'nothing'}; trimmed {len(info['trimmed'])} "
           f"file(s) (slim.json says what)")
     return 0

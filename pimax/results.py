@@ -411,16 +411,25 @@ def _cut(f: pathlib.Path, keys, index) -> None:
   _atomic(f, lambda path: _savez(path, arrays))
 
 
+def _drop(f: pathlib.Path, keys) -> None:
+  """Rewrites the .npz ``f`` (atomically) without ``keys``."""
+  with np.load(f) as z:
+    arrays = {k: z[k] for k in z.files if k not in keys}
+  _atomic(f, lambda path: _savez(path, arrays))
+
+
 def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectories: int | None = None,
-         summary_only: bool = False) -> dict:
+         summary_only: bool = False, model: bool = True) -> dict:
   """Keeps what a results directory's figures, report and animation are drawn from, for
   committing or sharing: drops the checkpoints (here and in analysis/) and trims the analysis
   run's per-step streams to its first ``keep_runs`` runs and ``keep_steps`` steps per cohort.
   With ``trajectories``, each cohort keeps the centre-robot paths (traj_head, traj_tail) of its
   first that many runs only (the trajectories figure draws the first); with ``summary_only``,
   the cohort arrays go too (summary.csv and config.json stay: enough for tables, the findings
-  that use summary columns, and `benchmarks/fidelity.py`). Writes slim.json saying exactly what
-  went. The directory can no longer be resumed or branched from."""
+  that use summary columns, and `benchmarks/fidelity.py`); without ``model``, each controller's
+  learned transition model `delta` (S x A x S, the largest table; no figure, report or
+  animation reads it) goes, here and in analysis/. Writes slim.json saying exactly what went. The
+  directory can no longer be resumed or branched from."""
   import shutil
   d = pathlib.Path(d)
   read_config(d)
@@ -440,6 +449,10 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
     elif trajectories is not None:
       _cut(f, ("traj_head", "traj_tail"), np.s_[:trajectories])
       trimmed.append(f"{f.name}: traj_head, traj_tail of the first {trajectories} run(s) only")
+  if not model:
+    for f in sorted(d.glob("cohort_*.npz")) + sorted((d / "analysis").glob("cohort_*.npz")):
+      _drop(f, ("delta",))
+      trimmed.append(f"{f.relative_to(d)}: delta (the learned transition model) dropped")
   info = dict(removed=removed, trimmed=trimmed,
               note="what is listed was removed or cut; every other file is as the run wrote it")
   (d / "slim.json").write_text(json.dumps(info, indent=2))

@@ -264,6 +264,13 @@ def test_slim_can_keep_one_trajectory_per_cohort_or_the_summary_only(studied, tm
   assert npz(one / "cohort_0.npz")["traj_tail"].shape[0] == 1 and npz(one / "cohort_0.npz")["alpha"].shape[0] == 2
   assert "cohort_0.npz: traj_head, traj_tail of the first 1 run(s) only" in info["trimmed"]
   assert "trajectories.png" in report.report(one)["figures"]
+  model = tmp_path / "model"
+  shutil.copytree(out, model)
+  info = results.slim(model, trajectories=1, model=False)
+  assert "delta" not in npz(model / "cohort_0.npz") and "alpha" in npz(model / "cohort_0.npz")
+  assert "delta" in npz(one / "cohort_0.npz")
+  assert "cohort_1.npz: delta (the learned transition model) dropped" in info["trimmed"]
+  assert "policies.png" in report.report(model)["figures"]
   info = results.slim(none, summary_only=True)
   assert not list(none.glob("cohort_*.npz")) and {"cohort_0.npz", "cohort_1.npz"} <= set(info["removed"])
   assert len(results.load(none, arrays=False).rows) == 4
