@@ -453,6 +453,10 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
     for f in sorted(d.glob("cohort_*.npz")) + sorted((d / "analysis").glob("cohort_*.npz")):
       _drop(f, ("delta",))
       trimmed.append(f"{f.relative_to(d)}: delta (the learned transition model) dropped")
+  if (d / "slim.json").exists():  # slimmed before: what went then is still gone
+    before = json.loads((d / "slim.json").read_text())
+    removed = list(dict.fromkeys(before.get("removed", []) + removed))
+    trimmed = list(dict.fromkeys(before.get("trimmed", []) + trimmed))
   info = dict(removed=removed, trimmed=trimmed,
               note="what is listed was removed or cut; every other file is as the run wrote it")
   (d / "slim.json").write_text(json.dumps(info, indent=2))

@@ -271,6 +271,10 @@ def test_slim_can_keep_one_trajectory_per_cohort_or_the_summary_only(studied, tm
   assert "delta" in npz(one / "cohort_0.npz")
   assert "cohort_1.npz: delta (the learned transition model) dropped" in info["trimmed"]
   assert "policies.png" in report.report(model)["figures"]
+  again = results.slim(one, model=False)  # a second slim keeps the record of the first
+  assert "cohort_0.npz: traj_head, traj_tail of the first 1 run(s) only" in again["trimmed"]
+  assert "cohort_0.npz: delta (the learned transition model) dropped" in again["trimmed"]
+  assert json.loads((one / "slim.json").read_text()) == again
   info = results.slim(none, summary_only=True)
   assert not list(none.glob("cohort_*.npz")) and {"cohort_0.npz", "cohort_1.npz"} <= set(info["removed"])
   assert len(results.load(none, arrays=False).rows) == 4
