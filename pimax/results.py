@@ -401,20 +401,14 @@ def branch_step(meta: dict) -> int:
   return (meta.get("parent") or {}).get("step") or 0
 
 
-def _cut(f: pathlib.Path, keys, index) -> None:
-  """Rewrites the .npz ``f`` (atomically) with each of ``keys`` it holds cut to ``index``."""
+def _cut(f: pathlib.Path, keys, index, drop=()) -> None:
+  """Rewrites the .npz ``f`` (atomically, once) with each of ``keys`` it holds cut to ``index``
+  and without ``drop``."""
   with np.load(f) as z:
-    arrays = {k: z[k] for k in z.files}
+    arrays = {k: z[k] for k in z.files if k not in drop}
   for k in keys:
     if k in arrays:
       arrays[k] = arrays[k][index]
-  _atomic(f, lambda path: _savez(path, arrays))
-
-
-def _drop(f: pathlib.Path, keys) -> None:
-  """Rewrites the .npz ``f`` (atomically) without ``keys``."""
-  with np.load(f) as z:
-    arrays = {k: z[k] for k in z.files if k not in keys}
   _atomic(f, lambda path: _savez(path, arrays))
 
 
@@ -438,21 +432,22 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
     if ck.is_dir():
       shutil.rmtree(ck)
       removed.append(str(ck.relative_to(d)))
+  drop = () if model else ("delta",)
+  dropped = lambda f: [f"{f.relative_to(d)}: delta (the learned transition model) dropped"] if drop else []
   for f in sorted((d / "analysis").glob("cohort_*.npz")):
-    _cut(f, ("sensors", "actions", "positions"), np.s_[:keep_runs, :keep_steps])
+    _cut(f, ("sensors", "actions", "positions"), np.s_[:keep_runs, :keep_steps], drop)
     trimmed.append(f"{f.relative_to(d)}: sensors, actions, positions of the first {keep_runs} runs, "
                    f"first {keep_steps} steps")
+    trimmed += dropped(f)
   for f in sorted(d.glob("cohort_*.npz")):
     if summary_only:
       f.unlink()
       removed.append(f.name)
-    elif trajectories is not None:
-      _cut(f, ("traj_head", "traj_tail"), np.s_[:trajectories])
-      trimmed.append(f"{f.name}: traj_head, traj_tail of the first {trajectories} run(s) only")
-  if not model:
-    for f in sorted(d.glob("cohort_*.npz")) + sorted((d / "analysis").glob("cohort_*.npz")):
-      _drop(f, ("delta",))
-      trimmed.append(f"{f.relative_to(d)}: delta (the learned transition model) dropped")
+    elif trajectories is not None or drop:
+      _cut(f, ("traj_head", "traj_tail") if trajectories is not None else (), np.s_[:trajectories], drop)
+      if trajectories is not None:
+        trimmed.append(f"{f.name}: traj_head, traj_tail of the first {trajectories} run(s) only")
+      trimmed += dropped(f)
   if (d / "slim.json").exists():  # slimmed before: what went then is still gone
     before = json.loads((d / "slim.json").read_text())
     removed = list(dict.fromkeys(before.get("removed", []) + removed))
