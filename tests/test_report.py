@@ -17,12 +17,12 @@ LOGS = 4
 
 
 def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0, torque=None, frozen=False,
-               robots=(1, 3), control=("split", "combined")):
+               robots=(1, 3), control=("split", "combined"), bins=(4,)):
   """A results directory written through `results.write` from made-up arrays: 1-2, 1-1, 3-6,
   3-3 (or ``robots`` × ``control``) with 8 seeds; intrinsic PI that rises (or falls), 1-2 ending at ``single_pi`` bits,
   windowed coverage ``split_cov`` (split) and ``combined_cov`` (combined) plus noise; with
   ``torque`` a physics sweep of those torque limits, where only the first point rises."""
-  data = dict(name="syn", robots=list(robots), control=list(control), seeds=8, steps=400, chunk=100,
+  data = dict(name="syn", robots=list(robots), control=list(control), bins=list(bins), seeds=8, steps=400, chunk=100,
               checkpoint_every=400, metrics=dict(log_every=100, coverage_window=100, record_window=400,
                                                  traj_head=10, traj_tail=10, null_shifts=3),
               learning=dict(frozen=frozen))
@@ -96,6 +96,14 @@ def test_a_physics_sweep_is_reported_per_point_and_an_analysis_run_for_explorati
   assert labels[:2] == ["1-2, torque_limit=0.002", "1-2, torque_limit=0.004"] and len(labels) == 8
   frozen = report.findings(_synthetic(tmp_path / "d", frozen=True))
   assert {f["finding"][:2] for f in frozen} == {"3:"}
+
+
+def test_findings_come_in_the_order_of_the_swept_values(tmp_path):
+  found = report.findings(_synthetic(tmp_path / "o", robots=[1], control=["split"], bins=[12, 3, 30],
+                                     torque=[0.002, 1e-05]))
+  order = [f["finding"].split(" (bins ")[1] for f in found if f["finding"].startswith("1:")]
+  assert order == ["3) (torque_limit=1e-05)", "3) (torque_limit=0.002)", "12) (torque_limit=1e-05)",
+                   "12) (torque_limit=0.002)", "30) (torque_limit=1e-05)", "30) (torque_limit=0.002)"]
 
 
 def test_directories_that_ran_parts_of_a_sweep_apart_are_reported_as_one(tmp_path):

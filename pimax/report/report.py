@@ -68,6 +68,14 @@ def points(res: results.Results) -> list[Point]:
   return out
 
 
+def _by_value(key):
+  """(bins, ((dotted key, value), ...)) ordered by number where a value is one (3 bins before 12,
+  1e-05 before 0.002), else by its text."""
+  bins, values = key
+  num = lambda v: (0, float(v), "") if isinstance(v, (int, float)) and not isinstance(v, bool) else (1, 0.0, str(v))
+  return (bins, tuple((k, num(v)) for k, v in values))
+
+
 def _finding(name, test, held, statistic=None, p_value=None, ci=None, summary="", **detail):
   return dict(finding=name, test=test, held=bool(held), statistic=statistic, p_value=p_value, ci=ci,
               summary=summary, detail=detail)
@@ -84,7 +92,7 @@ def findings(res: results.Results, incremental: results.Results | None = None) -
   out = []
   learned = not res.exp.learning.frozen
   pts = points(res)
-  keys = sorted({(p.spec.bins, p.values) for p in pts}, key=lambda k: [str(x) for x in k])
+  keys = sorted({(p.spec.bins, p.values) for p in pts}, key=_by_value)
   for b, values in keys:
     here = [p for p in pts if p.spec.bins == b and p.values == values]
     sfx = (f" (bins {b})" if len(res.exp.bins) > 1 else "") + (f" ({_values_text(values)})" if values else "")
