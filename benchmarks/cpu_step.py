@@ -14,6 +14,24 @@ count, in one call:
   coupling   engine − physics − learning: the program's own work outside both (freezing,
              binning, the chunk's bookkeeping) and the callback's dispatch
 
+"coupling", broken down (each measured, not derived, except where it says "−"):
+
+  batch_us           within physics: `Batch.step` alone (the C engine and the Batch's threads)
+  batch_1thread_us   the same worlds' `Batch.step` on Batches of one thread each: what the
+                     Batches' thread hand-over costs or saves
+  host_numpy_us      physics − batch_us: the callback's NumPy work on the host (rows in and
+                     out, commands, the failure checks, sensors, positions)
+  noop_program_us    the whole program with the callback's body a no-op (rows passed through,
+                     zero sensors): learning + XLA's work outside act/learn + the dispatch
+  dispatch_us        a scan of the same length whose body is only the callback, a no-op: the
+                     callback's dispatch and its buffers, per control step
+  xla_outside_us     noop_program − learning − dispatch: binning, metrics, records, freezing,
+                     the chunk's bookkeeping
+  in_program_us      engine − noop_program − physics: what the host work costs more inside
+                     the program than alone (the thread it runs on, caches)
+  learning_cores_us  {cores: µs}: the learning alone with the process pinned (`taskset`) to
+                     1 core and to 2 (what a second core gives XLA's CPU backend)
+
 Each figure is the median of --repeats timings of --steps control steps, after one warm-up.
 
   python benchmarks/cpu_step.py                                  # results/bench/cpu_step_<cpu>.json
@@ -23,7 +41,10 @@ Each figure is the median of --repeats timings of --steps control steps, after o
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import pathlib
+import subprocess
 import sys
 import time
 
@@ -82,26 +103,14 @@ def measure(name: str, threads: int, steps: int, repeats: int) -> dict:
         sim_mujoco._step(host, dev, rows, cmds[k], frozen, *outs)
         rows[...] = outs[0]
   row["physics_us"] = _time(physics, repeats) / steps * 1e6
+  row["batch_threads"] = [v.batch.nthread if hasattr(v.batch, "nthread") else None
+                          for w in engine.worlds for v in w.host.views.values()]
+  row["batch_us"] = _time_batches(engine, steps, repeats, one_thread=False)
+  row["batch_1thread_us"] = _time_batches(engine, steps, repeats, one_thread=True)
+  row["host_numpy_us"] = row["physics_us"] - row["batch_us"]
 
   # learning alone, per program: act + learn (+ log) in a scan, random sensors
-  learn_s = 0.0
-  for flat, params in zip(engine.flats, engine.params):
-    p = jax.tree.map(np.asarray, params)
-    p = runs.RunParams(**{k: jnp.asarray(getattr(p, k)) for k in runs.RunParams.__dataclass_fields__})
-    st = runs.init(flat, exp, p, jnp.zeros(flat.wheels))
-    log_every = exp.metrics.log_every
-
-    def body(st, xs):
-      sens, k = xs
-      cmd, carry = runs.act(flat, st)
-      st, _, _ = runs.learn(flat, exp, p, st, sens, jnp.zeros((flat.runs, 2)), jnp.zeros(flat.runs, bool), carry)
-      st = jax.lax.cond((k + 1) % log_every == 0, lambda s: runs.log(flat, exp, s), lambda s: s, st)
-      return st, cmd[0]
-
-    fn = jax.jit(lambda st, xs: jax.lax.scan(body, st, xs))
-    xs = (jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (steps, flat.wheels)), jnp.float32),
-          jnp.arange(steps))
-    learn_s += _time(lambda: jax.block_until_ready(fn(st, xs)), repeats)
+  learn_s = _learning_s(engine, exp, steps, repeats)
   row["learning_us"] = learn_s / steps * 1e6
 
   # the whole program
@@ -112,10 +121,134 @@ def measure(name: str, threads: int, steps: int, repeats: int) -> dict:
     jax.block_until_ready([s.t for s in state[0].runs])
   row["engine_us"] = _time(chunk, repeats) / steps * 1e6
   row["coupling_us"] = row["engine_us"] - row["physics_us"] - row["learning_us"]
+
+  # the program with the callback's body a no-op, and the callback alone in a scan
+  real = sim_mujoco._step
+
+  def noop(host, dev, rows, commands, frozen, out_rows, out_sensors, out_positions, out_bad):
+    out_rows[...] = rows
+    out_sensors[...] = 0.0
+    out_positions[...] = 0.0
+    out_bad[...] = False
+
+  sim_mujoco._step = noop
+  try:
+    hollow = program.build(plan, threads=threads)
+    state = [hollow.init()]
+
+    def hollow_chunk():
+      state[0], _ = hollow.advance(state[0])
+      jax.block_until_ready([s.t for s in state[0].runs])
+    row["noop_program_us"] = _time(hollow_chunk, repeats) / steps * 1e6
+    row["dispatch_us"] = _time_dispatch(hollow, steps, repeats)
+  finally:
+    sim_mujoco._step = real
+  row["xla_outside_us"] = row["noop_program_us"] - row["learning_us"] - row["dispatch_us"]
+  row["in_program_us"] = row["engine_us"] - row["noop_program_us"] - row["physics_us"]
+  row["learning_cores_us"] = {str(c): _pinned_learning(name, c, steps, repeats) for c in (1, 2)
+                              if c <= len(os.sched_getaffinity(0))}
   row["projected_wall_s_at_1e6_steps"] = row["engine_us"] * 1e-6 * 1e6
   print(f"{name:<12} threads {threads:>2}: engine {row['engine_us']:8.0f} µs  physics {row['physics_us']:8.0f}  "
         f"learning {row['learning_us']:7.0f}  coupling {row['coupling_us']:7.0f}", flush=True)
   return row
+
+
+def _time_batches(engine, steps: int, repeats: int, one_thread: bool) -> float:
+  """µs per control step of `Batch.step` alone (substeps of every world of every group), on
+  fresh Batches of the engine's worlds: of its thread count, or of one thread each."""
+  import mujoco
+  from mujoco import batch as mj_batch
+  rng = np.random.default_rng(1)
+  work = []
+  for w in engine.worlds:
+    for v in w.host.views.values():
+      n = v.state.shape[0]
+      b = mj_batch.Batch(w.mj_model, n, 1 if one_thread else max(1, getattr(v.batch, "nthread", 1)),
+                         persistent=True)
+      b.reset()
+      ctrl = b.bind("ctrl")
+      cmds = rng.uniform(-1, 1, (steps,) + ctrl.shape) * v.v_max
+      work.append((b, ctrl, cmds, w.host.substeps))
+
+  def run():
+    for k in range(steps):
+      for b, ctrl, cmds, substeps in work:
+        ctrl[...] = cmds[k]
+        b.step(None, nstep=substeps)
+  del mujoco
+  return _time(run, repeats) / steps * 1e6
+
+
+def _time_dispatch(engine, steps: int, repeats: int) -> float:
+  """µs per control step of a scan whose body is only the engine's physics callback (a no-op
+  body), on the program's own buffers."""
+  import jax
+  import jax.numpy as jnp
+  from jax.sharding import PartitionSpec as P
+  from pimax.engine import sim_mujoco
+  worlds = engine.worlds
+
+  def local(datas):
+    def body(datas, _):
+      cmds = tuple(jnp.zeros((d.shape[0], 2 * w.spec.n_robots), jnp.float32) for w, d in zip(worlds, datas))
+      frozen = tuple(jnp.zeros((d.shape[0],), bool) for d in datas)
+      new, sens, pos, bad = sim_mujoco.advance(worlds, None, datas, cmds, frozen)
+      return tuple(new), None
+    return jax.lax.scan(body, datas, None, length=steps)[0]
+
+  fn = jax.jit(jax.shard_map(local, mesh=engine.mesh, in_specs=P("runs"), out_specs=P("runs"), check_vma=False))
+  state = [engine.init().physics]
+
+  def go():
+    state[0] = jax.block_until_ready(fn(state[0]))
+  return _time(go, repeats) / steps * 1e6
+
+
+def _pinned_learning(name: str, cores: int, steps: int, repeats: int) -> float:
+  """The learning alone (`--learning-only`) in a process pinned to the first ``cores`` cores."""
+  cpus = sorted(os.sched_getaffinity(0))[:cores]
+  cmd = ["taskset", "-c", ",".join(map(str, cpus)), sys.executable, __file__, "--learning-only", name,
+         "--steps", str(steps), "--repeats", str(repeats)]
+  out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+  return json.loads(out.strip().splitlines()[-1])["learning_us"]
+
+
+def learning_only(name: str, steps: int, repeats: int) -> dict:
+  """The learning alone of one experiment (as in `measure`), for a pinned process."""
+  import jax
+  import jax.numpy as jnp
+  from pimax import config
+  from pimax.engine import api, program, runs
+  path, sets = EXPERIMENTS[name]
+  exp = config.load(common.ROOT / path, sets + [f"chunk={steps}", f"steps={4 * steps}",
+                                                f"checkpoint_every={4 * steps}", "keep_period=0"])
+  engine = program.build(api.make_plan(exp), threads=1)
+  return dict(learning_us=_learning_s(engine, exp, steps, repeats) / steps * 1e6)
+
+
+def _learning_s(engine, exp, steps: int, repeats: int) -> float:
+  import jax
+  import jax.numpy as jnp
+  from pimax.engine import runs
+  learn_s = 0.0
+  for flat, params in zip(engine.flats, engine.params):
+    p = jax.tree.map(np.asarray, params)
+    p = runs.RunParams(**{k: jnp.asarray(getattr(p, k)) for k in runs.RunParams.__dataclass_fields__})
+    st = runs.init(flat, exp, p, jnp.zeros(flat.wheels))
+    log_every = exp.metrics.log_every
+
+    def body(st, xs, flat=flat, p=p):
+      sens, k = xs
+      cmd, carry = runs.act(flat, st)
+      st, _, _ = runs.learn(flat, exp, p, st, sens, jnp.zeros((flat.runs, 2)), jnp.zeros(flat.runs, bool), carry)
+      st = jax.lax.cond((k + 1) % log_every == 0, lambda s: runs.log(flat, exp, s), lambda s: s, st)
+      return st, cmd[0]
+
+    fn = jax.jit(lambda st, xs, body=body: jax.lax.scan(body, st, xs))
+    xs = (jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (steps, flat.wheels)), jnp.float32),
+          jnp.arange(steps))
+    learn_s += _time(lambda fn=fn, st=st, xs=xs: jax.block_until_ready(fn(st, xs)), repeats)
+  return learn_s
 
 
 def main():
@@ -123,9 +256,13 @@ def main():
   ap.add_argument("--experiments", default="default,single_5_10,grid")
   ap.add_argument("--threads", default="1,2")
   ap.add_argument("--steps", type=int, default=1000, help="control steps per timing (one chunk: a program call has a fixed cost, which a short chunk would overstate)")
-  ap.add_argument("--repeats", type=int, default=3)
+  ap.add_argument("--repeats", type=int, default=5)
+  ap.add_argument("--learning-only", default=None, metavar="EXPERIMENT", help=argparse.SUPPRESS)
   ap.add_argument("--out", type=pathlib.Path, default=None)
   args = ap.parse_args()
+  if args.learning_only:
+    print(json.dumps(learning_only(args.learning_only, args.steps, args.repeats)))
+    return
   rows = [measure(name, int(t), args.steps, args.repeats)
           for t in args.threads.split(",") for name in args.experiments.split(",")]
   data = dict(common.provenance(), rows=rows)

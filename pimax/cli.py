@@ -131,6 +131,7 @@ def main(argv=None) -> int:
     sub = next(a for a in parser._actions if a.dest == "cmd").choices[args.cmd]
     sub.error(f"unrecognized arguments: {' '.join(extra)}")
   try:
+    check_threads(getattr(args, "threads", None))
     return _dispatch(args)
   except KeyboardInterrupt:
     print("pimax: interrupted", file=sys.stderr)
@@ -194,6 +195,18 @@ def _dispatch(args) -> int:
             schedule=args.schedule, noise=args.noise, gain=args.gain, eta_min=args.eta_min)
     return 0
   raise CliError(f"unknown command {args.cmd!r}")
+
+
+def check_threads(threads: int | None) -> None:
+  """--threads, before JAX is imported: 1 to the cores this process may use (more threads than
+  cores only wait on each other; the results are the same at any count)."""
+  if threads is None:
+    return
+  from pimax import machine
+  cores = machine.usable_cores()
+  if not 1 <= threads <= cores:
+    raise CliError(f"--threads {threads}: allowed are 1 to {cores} (the cores this process may use; "
+                   f"leave it out for all {cores})")
 
 
 def check_out(out: pathlib.Path, exp) -> None:

@@ -15,10 +15,15 @@ import subprocess
 FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_fp16", "amx_tile", "sse4_2")
 
 
+def usable_cores() -> int:
+  """The cores this process may run on (its affinity mask, where the system has one)."""
+  return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def cpu() -> dict:
   """Model, logical CPUs, the cores this process may use, caches and the vector flags."""
   info = dict(model=platform.processor() or platform.machine(), logical_cpus=os.cpu_count(),
-              usable_cpus=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
+              usable_cpus=usable_cores())
   try:
     text = open("/proc/cpuinfo").read()
     m = re.search(r"^model name\s*:\s*(.+)$", text, re.M)

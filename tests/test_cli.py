@@ -74,6 +74,9 @@ def test_a_bad_output_path_is_refused_in_one_line(case, tmp_path):
     (["run", DEFAULT, "--from", "nowhere"], "nowhere: no such directory, not a results directory"),
     (["run", "configs/nope.toml"], "config file 'configs/nope.toml' does not exist"),
     (["run", DEFAULT, "--set", "seeds"], "expected dotted.key=value"),
+    (["run", DEFAULT, "--threads", "0"], "--threads 0: allowed are 1 to"),
+    (["run", DEFAULT, "--threads", "-1"], "--threads -1: allowed are 1 to"),
+    (["resume", "nowhere", "--threads", "4096"], "--threads 4096: allowed are 1 to"),
 ])
 def test_missing_inputs_are_one_line_errors(args, text, tmp_path):
   """Run from an empty directory (configs named by absolute path), so nothing a user has

@@ -25,7 +25,6 @@ program then freezes it at its last good rows, as it does an MJX world.
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Any
 
 import jax
@@ -85,7 +84,8 @@ SIMS_PER_THREAD = 4  # a Batch gets at most one thread per this many simulations
 
 def default_threads() -> int:
   """Every core this process may run on."""
-  return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+  from pimax import machine
+  return machine.usable_cores()
 
 
 def c_model(chains, params) -> mujoco.MjModel:
