@@ -26,9 +26,10 @@ RUN_BLOCK = 8  # per-run metrics (coverage entropies): runs per block
 
 def rule_block(n_states: int) -> int:
   """Controllers per block of the batched rule for controllers of ``n_states`` states: as
-  many as keep one block's tables small (128 // S, between 2 and 32). Timed on 2 cores
-  (a vmapped update at grid sizes): 32 is fastest for S = 4, 8 for S = 16."""
-  return max(2, min(32, 128 // n_states))
+  many as keep one block's tables small (128 // S, between 2 and 16). Timed on 2 cores (an
+  update at grid sizes): 16 or 32 are fastest for S = 4 (16 pads a lone 5-10 run's 10
+  controllers less), 4 to 8 for S = 16."""
+  return max(2, min(16, 128 // n_states))
 
 
 def blocked(fn: Callable, size: int) -> Callable:

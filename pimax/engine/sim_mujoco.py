@@ -35,7 +35,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from jax.experimental.buffer_callback import buffer_callback
 from mujoco import batch as mj_batch
 
-from pimax.chain import model as chain_model, step as chain_step
+from pimax.chain import model as chain_model, state as chain_state
 from pimax.chain.params import centre_index
 from pimax.engine import runs, sharding
 from pimax.engine.plan import GroupSpec, Plan
@@ -52,6 +52,7 @@ class Views:
   xpos: np.ndarray  # (W, nbody, 3) refreshed by every step, one substep behind (as mj_step leaves it)
   warning: np.ndarray  # (W, mjNWARNING, 2) counts and last info of MuJoCo's warnings
   v_max: np.ndarray  # (W, 1) float64 wheel top speed of each simulation
+  warned: np.ndarray  # (W,) int64 each simulation's MuJoCo warnings counted so far (updated in place)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +111,7 @@ def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> Wor
   # A thread per few simulations at most: on a small batch the threads' hand-over costs more
   # than they save (the numbers do not depend on it).
   per_batch = min(per_device, max(1, local // SIMS_PER_THREAD))
-  views, rows0 = {}, np.zeros((group.batch, mujoco.mj_stateSize(models[0], chain_step.STATE_SPEC)))
+  views, rows0 = {}, np.zeros((group.batch, mujoco.mj_stateSize(models[0], chain_state.STATE_SPEC)))
   for i in positions:
     sims = point_of[i * local:(i + 1) * local]
     b = mj_batch.Batch(models[0], local, per_batch, persistent=True)
@@ -119,9 +120,10 @@ def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> Wor
     xpos = b.bind("xpos")  # an output is copied out only by calls after it is bound: before the first step
     b.reset()
     views[i] = Views(batch=b, state=b.state, ctrl=b.bind("ctrl"), qvel=b.bind("qvel"), xpos=xpos, warning=b.warning,
-                     v_max=np.asarray([points[k].v_max for k in sims], np.float64)[:, None])
+                     v_max=np.asarray([points[k].v_max for k in sims], np.float64)[:, None],
+                     warned=b.warning[:, :, 0].sum(axis=1).astype(np.int64))
     rows0[i * local:(i + 1) * local] = b.state
-  idx = chain_step.chain_indices(models[0], chains)
+  idx = chain_state.chain_indices(models[0], chains)
   host = Host(views=views, wheel_dofs=np.asarray([a for i in idx for a in i.wheel_qvel]),
               bodies=np.asarray([b for i in idx for b in i.robot_body]), substeps=group.params.substeps)
   wheel_cols, centre_rows, robot_rows, maps = [], [], [], []
@@ -131,13 +133,13 @@ def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> Wor
     robot_rows.append((r0, r0 + n))
     centre_rows.append(r0 + centre_index(n))
     w0, r0 = w0 + 2 * n, r0 + n
-    maps.append(chain_step.state_map(models[0], chains, k, group.params))
+    maps.append(chain_state.state_map(models[0], chains, k, group.params))
   shard = NamedSharding(mesh, P("runs"))
   sensors0 = np.zeros((group.batch, 2 * group.n_robots), np.float32)  # a fresh world is at rest
   model = dict(rows0=sharding.put_global(rows0.view(np.uint32), shard), sensors0=sharding.put_global(sensors0, shard))
   return World(spec=group, mj_model=models[0], model=model, model_specs=dict(rows0=P("runs"), sensors0=P("runs")),
                wheel_cols=tuple(wheel_cols), centre_rows=tuple(centre_rows), robot_rows=tuple(robot_rows),
-               state_maps=tuple(maps), state_sizes=(chain_step.state_size(models[0]),) + tuple(len(m) for m in maps),
+               state_maps=tuple(maps), state_sizes=(chain_state.state_size(models[0]),) + tuple(len(m) for m in maps),
                local_batch=local, host=host)
 
 
@@ -145,31 +147,38 @@ def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> Wor
 
 
 def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, out_positions, out_bad) -> None:
-  """One control step of one device's worlds of one group, in C, written into the out arrays."""
+  """One control step of one device's worlds of one group, in C, written into the out arrays.
+
+  The failure checks run over the whole batch first (one warning total, one finite sum, one
+  largest |qvel|) and per world only when one of them fails: on a small batch each NumPy call
+  costs more in dispatch than in arithmetic.
+  """
   v = host.views[dev]
   v.state[:] = rows.view(np.float64)
   np.multiply(np.clip(commands, -1.0, 1.0, dtype=np.float64), v.v_max, out=v.ctrl)
-  before = v.warning[:, :, 0].sum(axis=1)
-  if frozen.any():
-    ids = np.flatnonzero(~frozen)
-    bad = np.zeros(len(frozen), bool)
-  else:
-    ids, bad = None, None
+  counts = v.warning[:, :, 0]
+  before = counts.sum()
+  ids = np.flatnonzero(~frozen) if frozen.any() else None
+  failed = None
   if ids is None or len(ids):
     try:
       v.batch.step(ids, nstep=host.substeps)
-      failed = None
     except mj_batch.SimulationError as e:  # those simulations kept their state; the others ran
       failed = np.asarray(e.ids)
-    went_bad = ((v.warning[:, :, 0].sum(axis=1) > before) | ~np.isfinite(v.state).all(axis=1)
+  warned = failed is not None or counts.sum() != before
+  if not warned and np.isfinite(v.state.sum()) and np.abs(v.qvel).max(initial=0.0) < runs.BLOWUP_QVEL:
+    out_bad[...] = False
+  else:
+    went_bad = ((counts.sum(axis=1) > v.warned) | ~np.isfinite(v.state).all(axis=1)
                 | (np.abs(v.qvel) >= runs.BLOWUP_QVEL).any(axis=1))
     if failed is not None:
       went_bad[failed] = True
-    bad = went_bad & ~frozen if ids is not None else went_bad
+    out_bad[...] = went_bad & ~frozen
+  if warned:
+    v.warned[:] = counts.sum(axis=1)
   out_rows[...] = v.state.view(np.uint32)
   np.clip(v.qvel[:, host.wheel_dofs] / v.v_max, -1.0, 1.0, out=out_sensors, casting="same_kind")
   out_positions[...] = v.xpos[:, host.bodies, :2]
-  out_bad[...] = bad
 
 
 def advance(worlds, models, datas, commands, frozen):
