@@ -38,6 +38,12 @@ def provenance() -> dict:
               versions=dict(jax=jax.__version__, mujoco=mujoco.__version__, numpy=np.__version__))
 
 
+def cpu_name() -> str:
+  """This machine's CPU model as a file-name part (results/bench/<what>_<cpu>.json)."""
+  from pimax import machine
+  return machine.cpu()["model"].replace(" ", "_").replace("(R)", "").replace("/", "_")
+
+
 def card() -> str:
   import jax
   dev = jax.devices()[0]
