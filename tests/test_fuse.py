@@ -90,4 +90,3 @@ def test_mjx_one_layout_is_bitwise_its_own_rerun(mjx_by_fuse):
   for a, b in zip(first, again):
     for k in ("physics", "s", "pi_log", "record"):
       np.testing.assert_array_equal(a[k], b[k])
-

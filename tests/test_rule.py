@@ -189,4 +189,3 @@ def test_clamped_steps_match_reference_float64():
     want = ref.arrays()["alpha"]
     assert np.isclose(want.min(), 1e-6), "test too weak: the floor was never hit"
     np.testing.assert_allclose(np.asarray(got.alpha), want, rtol=1e-9, atol=1e-14)
-
