@@ -10,6 +10,7 @@ import math
 import pathlib
 import shutil
 import sys
+import time
 
 import jax
 
@@ -43,7 +44,8 @@ def config_record(plan: plan_mod.Plan, parent: dict | None) -> dict:
                             device=getattr(dev, "device_kind", dev.platform)))
 
 
-def _finish(engine: program.Engine, state: program.State, streams: list, out: pathlib.Path, meta: dict) -> list[dict]:
+def _finish(engine: program.Engine, state: program.State, streams: list, out: pathlib.Path, meta: dict,
+            clock: "_Phases | None" = None) -> list[dict]:
   """The results of the final state, and the end-of-run figure, from the values in hand."""
   plan = engine.plan
   glob = engine.to_saveable(state)
@@ -52,11 +54,15 @@ def _finish(engine: program.Engine, state: program.State, streams: list, out: pa
   cohorts = results.cohorts_of(plan.exp, meta)
   rows = results.write(out, plan.exp, cohorts, saved, finals, streams, seeded=results.read_seed(out),
                        writer=sharding.is_writer())
+  if clock:
+    clock.lap("results_s")
   if sharding.is_writer():
     from pimax.report import figures
     figures.intrinsic_pi(out / "intrinsic_pi.png", cohorts, [sv["pi_log"] for sv in saved],
                          plan.exp.metrics.log_every, plan.cohorts[0].params.control_dt, plan.exp.steps,
                          results.branch_step(meta))
+  if clock:
+    clock.lap("figure_s")
   return rows
 
 
@@ -79,7 +85,9 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
   out = pathlib.Path(out)
   if checkpoint.steps(out):
     raise ResumeError(f"{out} already holds checkpoints: `pimax resume {out}` continues it, or choose another --out")
+  clock = _Phases()
   plan = make_plan(exp)
+  clock.lap("plan_s")
   if not quiet and sharding.is_writer():
     print(announce(plan, threads), file=sys.stderr, flush=True)
   engine = program.build(plan, threads=threads)
@@ -94,19 +102,48 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
     results.write_config(out, meta)
     if seeded:
       results.write_seed(out, seeded)
-  state, streams, timing = loop.run(engine, state, out, 0, quiet, segment(plan, kind, threads))
-  return plan, _finish(engine, state, streams, out, meta), timing
+  clock.lap("build_s")
+  seg = segment(plan, kind, threads, clock.phases)
+  state, streams, timing = loop.run(engine, state, out, 0, quiet, seg)
+  rows = _finish(engine, state, streams, out, meta, clock)
+  return plan, rows, _final_timing(out, timing, clock)
 
 
-def segment(plan: plan_mod.Plan, kind: str, threads: int | None) -> dict:
-  """The static part of a timing record: what ran, on what."""
+class _Phases:
+  """The wall time of a run's phases, for timing.json's ``phases_s``: imports (from pimax's
+  first import), plan, build (worlds, programs' tracing, the fresh, seeded or restored state; compiling
+  the first chunk is the loop's `compile_and_first_chunk_s`), checkpoints (the loop's), results
+  (final arrays, recorded PI, files) and the end-of-run figure."""
+
+  def __init__(self):
+    now = time.perf_counter()
+    self.phases = dict(imports_s=now - pimax.IMPORTED_AT)
+    self._t = now
+
+  def lap(self, name: str) -> None:
+    now = time.perf_counter()
+    self.phases[name] = self.phases.get(name, 0.0) + now - self._t
+    self._t = now
+
+
+def _final_timing(out: pathlib.Path, timing: dict, clock: _Phases) -> dict:
+  """The loop's last timing record with the phases after it, rewritten into timing.json."""
+  timing = dict(timing, phases_s=dict(clock.phases))
+  if sharding.is_writer():
+    results.write_timing(out, timing)
+  return timing
+
+
+def segment(plan: plan_mod.Plan, kind: str, threads: int | None, phases: dict | None = None) -> dict:
+  """The static part of a timing record: what ran, on what (and ``phases``, the loop adds its
+  checkpoints to it)."""
   import mujoco
   from pimax import machine
   dev = jax.devices()[0]
   return dict(kind=kind, simulator=plan.simulator, impl=plan.impl, backend=plan.backend, devices=plan.devices,
               threads=(threads or default_threads()) if plan.simulator == "mujoco" else None,
               runs=len(plan.runs), machine=machine.describe(getattr(dev, "device_kind", dev.platform)),
-              versions=dict(jax=jax.__version__, mujoco=mujoco.__version__))
+              versions=dict(jax=jax.__version__, mujoco=mujoco.__version__), phases_s=phases or {})
 
 
 def recorded_layout(meta: dict) -> dict:
@@ -123,7 +160,9 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
     changed = cfg.diff(exp.to_dict(), cfg.with_sets(exp, list(sets)).to_dict())
     if changed:
       raise ResumeError(f"refusing to resume {out} with a different config: " + "; ".join(changed))
+  clock = _Phases()
   plan = make_plan(exp)
+  clock.lap("plan_s")
   then = recorded_layout(meta)
   if plan.simulator != then["simulator"]:
     raise ResumeError(f"refusing to resume {out}: it ran on the {then['simulator']} simulator and would continue on "
@@ -145,8 +184,10 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
   engine = program.build(plan, threads=threads)
   step, saved = checkpoint.restore(out, engine)
   state = engine.from_saveable(saved)
-  state, streams, timing = loop.run(engine, state, out, step, quiet, segment(plan, "resume", threads))
-  return plan, _finish(engine, state, streams, out, meta), timing
+  clock.lap("build_s")
+  state, streams, timing = loop.run(engine, state, out, step, quiet, segment(plan, "resume", threads, clock.phases))
+  rows = _finish(engine, state, streams, out, meta, clock)
+  return plan, rows, _final_timing(out, timing, clock)
 
 
 def resume_note(exp: cfg.Experiment) -> str:

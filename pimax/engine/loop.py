@@ -31,7 +31,8 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   """Advances every run from control step ``start`` to the experiment's end, saving a
   checkpoint every `checkpoint_every` steps and at the end; at each checkpoint and at the end
   the segment's timing (``segment`` and the wall time, steps and compilation so far) goes to
-  DIR/timing.json.
+  DIR/timing.json. The time spent handing checkpoints to orbax and waiting for them is added to
+  ``segment["phases_s"]["checkpoints_s"]``.
 
   Returns (state, streams per cohort or None, timing). On Ctrl-C, waits for a checkpoint
   being written and raises `Interrupted` naming the last finished one.
@@ -44,6 +45,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
              desc=f"{exp.name}: compiling and running the first chunk", bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} "
                                                                               "[{elapsed}<{remaining}, {rate_fmt}{postfix}]")
   streams: list = [None] * len(plan.cohorts)
+  phases = segment.setdefault("phases_s", {}) if segment is not None else {}
   t_start, step, t_warm = time.perf_counter(), start, None
   began = time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
@@ -82,9 +84,13 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
         done = step - (start + exp.chunk)
         bar.set_postfix_str(f"{done * n_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s")
       if step % exp.checkpoint_every == 0 or step == exp.steps:
+        t_save = time.perf_counter()
         checkpoint.save(mngr, step, engine, state)
+        phases["checkpoints_s"] = phases.get("checkpoints_s", 0.0) + time.perf_counter() - t_save
         record(step)
+    t_save = time.perf_counter()
     mngr.wait_until_finished()
+    phases["checkpoints_s"] = phases.get("checkpoints_s", 0.0) + time.perf_counter() - t_save
   except KeyboardInterrupt:
     mngr.wait_until_finished()
     have = checkpoint.steps(out)
