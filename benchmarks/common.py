@@ -12,6 +12,8 @@ import pathlib
 import subprocess
 import sys
 
+import pimax  # noqa: F401 (before JAX, as the command line: pimax's XLA CPU flags)
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 

@@ -161,4 +161,9 @@ def clamp_rows(alpha: jax.Array, floor) -> jax.Array:
 
 def act(key: jax.Array, state: LearnerState, s) -> jax.Array:
   """Samples a ~ Categorical(alpha[s]) (int32 scalar)."""
-  return jax.random.categorical(key, jnp.log(state.alpha[s])).astype(jnp.int32)
+  return act_on(key, state.alpha, s)
+
+
+def act_on(key: jax.Array, alpha: jax.Array, s) -> jax.Array:
+  """`act` from the policy table alone (what a batched caller hands it, leaving delta be)."""
+  return jax.random.categorical(key, jnp.log(alpha[s])).astype(jnp.int32)

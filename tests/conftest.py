@@ -18,6 +18,7 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="pima
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+import pimax  # noqa: E402,F401 (before JAX: its XLA CPU flags, as the command line has them)
 import pytest  # noqa: E402
 
 from tests.helpers import TOY, cli_run, toml  # noqa: E402

@@ -90,3 +90,32 @@ def test_mjx_one_layout_is_bitwise_its_own_rerun(mjx_by_fuse):
   for a, b in zip(first, again):
     for k in ("physics", "s", "pi_log", "record"):
       np.testing.assert_array_equal(a[k], b[k])
+
+
+BESIDE = dict(name="beside", robots=[1], control=["split", "combined"], bins=[4], seeds=4, steps=3000, chunk=1500,
+              checkpoint_every=3000, metrics=dict(log_every=300, record_window=1500, coverage_window=600,
+                                                  traj_head=100, traj_tail=100, null_shifts=0))
+
+
+def _saved(threads=None, **kw):
+  engine = program.build(api.make_plan(config.from_dict(dict(BESIDE, **kw))), threads=threads)
+  state = engine.init()
+  for _ in range(2):
+    state, _ = engine.advance(state)
+  return {c.label: sv for c, sv in zip(engine.plan.cohorts, program.host_saveable(engine, state))}
+
+
+@pytest.mark.slow
+def test_on_mujoco_a_run_is_bitwise_the_same_alone_beside_the_grid_and_on_any_thread_count():
+  """1-2 and 1-1 alone, and beside 3-6, 3-3, 5-10 and 5-5 in one program (flat learner
+  batches of 8 and 72 split, 4 and 36 combined controllers), on 2 threads and on 1: every
+  cohort array (learners, keys, metrics, records, physics) bit-identical over 3·10³ steps.
+  Before the learning ran in fixed-shape blocks, the coverage entropies and the learners
+  differed in float32's last bits."""
+  alone = _saved()
+  beside = _saved(robots=[1, 3, 5])
+  one_thread = _saved(threads=1, robots=[1, 3, 5])
+  assert sorted(beside) == ["1-1", "1-2", "3-3", "3-6", "5-10", "5-5"]
+  for label in alone:
+    assert_trees_equal(alone[label], beside[label], label)
+  assert_trees_equal(beside, one_thread)

@@ -189,3 +189,25 @@ def test_clamped_steps_match_reference_float64():
     want = ref.arrays()["alpha"]
     assert np.isclose(want.min(), 1e-6), "test too weak: the floor was never hit"
     np.testing.assert_allclose(np.asarray(got.alpha), want, rtol=1e-9, atol=1e-14)
+
+
+def test_blocked_update_gives_a_controller_the_same_bits_in_any_batch():
+  """`blocks.blocked(rule.update)`: controller 0..3's new state bit-identical at batch 4, 13
+  (a padded last block), 48 and 144 of 16-state controllers, and equal to the plain vmap's
+  values to float32 rounding."""
+  from pimax.engine.blocks import blocked, rule_block
+  rng = np.random.default_rng(3)
+  n, s_ = 144, 16
+  st = rule.LearnerState(p=jnp.asarray(rng.dirichlet(np.ones(s_), n), jnp.float32),
+                         delta=jnp.asarray(rng.dirichlet(np.ones(s_), (n, s_, s_)), jnp.float32),
+                         alpha=jnp.asarray(rng.dirichlet(np.ones(s_), (n, s_)), jnp.float32),
+                         n=jnp.full((n,), 50, jnp.int32), n_sa=jnp.ones((n, s_, s_), jnp.int32))
+  args = (st, *(jnp.asarray(rng.integers(0, s_, n)) for _ in range(3)), jnp.full((n,), 0.05, jnp.float32),
+          jnp.full((n,), 1e-6, jnp.float32), jnp.ones((n,), bool))
+  update = jax.jit(blocked(rule.update, rule_block(s_)))
+  first = lambda k: jax.tree.map(lambda x: np.asarray(x)[:4], update(*jax.tree.map(lambda x: x[:k], args)))
+  ref = first(4)
+  for k in (13, 48, 144):
+    chex.assert_trees_all_equal(ref, first(k))
+  chex.assert_trees_all_close(ref, jax.tree.map(lambda x: np.asarray(x)[:4], jax.vmap(rule.update)(*args)),
+                              rtol=1e-5, atol=1e-7)

@@ -31,6 +31,7 @@ import numpy as np
 
 from pimax import config as cfg, maps, prng, rule, schedules
 from pimax.engine import metrics as M
+from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block
 from pimax.engine.plan import Plan, sizes as _sizes
 
 
@@ -248,7 +249,7 @@ def act(flat: Flat, st: RunState):
   ctrl_keys = jax.vmap(lambda k: jax.random.split(k, flat.max_ctrl))(k_act)  # (N, max_ctrl)
   actions, commands = [], []
   for part, learner, s in zip(flat.parts, st.learner, st.s):
-    a = jax.vmap(rule.act)(ctrl_keys[part.run, part.slot], learner, s)
+    a = blocked(rule.act_on, rule_block(part.n_states))(ctrl_keys[part.run, part.slot], learner.alpha, s)
     actions.append(a)
     commands.append(_wheel_commands(part, a))
   return jnp.concatenate(commands)[flat.command_order], (tuple(actions), key, k_noise)
@@ -295,7 +296,8 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
       # η from the count of the run's controller 0, as a run alone computes it.
       eta = jax.vmap(schedules.eta)(params.schedule[r], l.n[part.first] + 1, params.eta0[r], params.eta_min[r],
                                     params.k0[r])
-      learner.append(jax.vmap(rule.update)(l, s_now, a, s_next, eta, params.floor[r], live))
+      update = blocked(rule.update, rule_block(part.n_states))
+      learner.append(update(l, s_now, a, s_next, eta, params.floor[r], live))
     s.append(jnp.where(live, s_next, s_now))
   t = st.t
   live_run = jnp.where(failed, 0, 1).astype(jnp.int32)
@@ -338,14 +340,15 @@ def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
   ok = st.failed_at < 0
   pi_log = []
   for part, learner, log_k in zip(flat.parts, st.learner, st.pi_log):
-    pi = jax.vmap(rule.intrinsic_pi)(learner)
+    pi = blocked(rule.intrinsic_pi, rule_block(part.n_states))(learner)
     r = part.run
     pi_log.append(jax.vmap(lambda row, i, v: row.at[i].set(v))(log_k, li[r], jnp.where(ok[r], pi, jnp.nan)))
-  h_cov = jax.vmap(M.entropy_of_counts)(st.cov_counts)
+  entropy = blocked(M.entropy_of_counts, RUN_BLOCK)
+  h_cov = entropy(st.cov_counts)
   cov_log = jax.vmap(lambda row, i, v: row.at[i].set(v))(st.cov_log, li, jnp.where(ok, h_cov, jnp.nan))
   end = (st.t % m.coverage_window) == 0
   wi = jnp.clip(st.t // m.coverage_window - 1, 0, z.windows - 1)
-  h = jax.vmap(M.entropy_of_counts)(st.win_counts)
+  h = entropy(st.win_counts)
   win_log = jax.vmap(lambda row, i, v, e: row.at[i].set(jnp.where(e, v, row[i])))(st.win_log, wi, h, end & ok)
   return st.replace(pi_log=tuple(pi_log), cov_log=cov_log, win_log=win_log,
                     win_counts=jnp.where(end[:, None], 0, st.win_counts))
