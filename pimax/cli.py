@@ -150,9 +150,20 @@ def _dispatch(args) -> int:
                                                    fresh_physics=exp.init.fresh_physics or args.fresh_physics)))
     if exp.init.parent:
       from pimax import results
-      results.read_config(config.parse_parent(exp.init.parent)[0])
+      parent, step = config.parse_parent(exp.init.parent)
+      results.read_config(parent)
+      have = results.checkpoint_steps(parent)
+      if not have:
+        raise CliError(f"--from {exp.init.parent}: {parent} holds no checkpoint to start from (a branch starts "
+                       f"from a parent's checkpoint; `pimax slim` removes them)")
+      if step is not None and step not in have:
+        raise CliError(f"--from {exp.init.parent}: no checkpoint at step {step:,}; {parent} has "
+                       f"{', '.join(f'{s:,}' for s in have) or 'none'}")
     out = args.out or pathlib.Path("results") / exp.name
     check_out(out, exp)
+    if exp.checkpoint_every > exp.steps:
+      print(f"pimax: note: checkpoint_every={exp.checkpoint_every:,} > steps={exp.steps:,}: the one checkpoint is "
+            f"at the end, so an interrupted run starts again from step 0", file=sys.stderr)
     return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out, exp.steps)
   if args.cmd == "resume":
     from pimax import results

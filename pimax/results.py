@@ -99,6 +99,13 @@ def write_config(out: pathlib.Path, data: dict) -> None:
   (out / "config.json").write_text(cfg.dumps(data))
 
 
+def checkpoint_steps(out: pathlib.Path) -> list[int]:
+  """The steps of DIR's finished checkpoints, oldest first (plain Python: asked before JAX is
+  imported, by the command line and the Ctrl-C handler, and by `engine.checkpoint`)."""
+  d = pathlib.Path(out) / "checkpoints"
+  return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit()) if d.is_dir() else []
+
+
 def read_config(d: pathlib.Path) -> tuple[cfg.Experiment, dict]:
   """(the typed experiment, the whole config.json) of a results directory."""
   d = pathlib.Path(d)

@@ -27,13 +27,10 @@ def _in_progress(ckpt: pathlib.Path) -> bool:
   return ckpt.is_dir() and any(not p.name.isdigit() for p in ckpt.iterdir() if p.is_dir())
 
 
-def _finished(ckpt: pathlib.Path) -> list[int]:
-  return sorted(int(p.name) for p in ckpt.iterdir() if p.is_dir() and p.name.isdigit()) if ckpt.is_dir() else []
-
-
 def message(out: pathlib.Path, steps: int | None, resume: bool) -> str:
   """What an interrupted run says: the step a finished checkpoint holds and how to continue."""
-  have = _finished(out / "checkpoints")
+  from pimax import results
+  have = results.checkpoint_steps(out)
   if not have:
     again = "`pimax resume` it again" if resume else "rerun the same `pimax run` command"
     return f"pimax: interrupted before the first checkpoint; {again} to start again"

@@ -77,12 +77,35 @@ def test_a_bad_output_path_is_refused_in_one_line(case, tmp_path):
     (["run", DEFAULT, "--threads", "0"], "--threads 0: allowed are 1 to"),
     (["run", DEFAULT, "--threads", "-1"], "--threads -1: allowed are 1 to"),
     (["resume", "nowhere", "--threads", "4096"], "--threads 4096: allowed are 1 to"),
+    (["run", str(ROOT / "configs")], "is a directory; name one of its files, e.g."),
+    (["run", str(ROOT / "tests")], "is a directory, not an experiment file (TOML)"),
+    (["run", DEFAULT, "--set", "seed=3"], "seed: unknown key (did you mean 'seeds'?)"),
+    (["run", DEFAULT, "--set", "physics.torque_limt=1"], "physics.torque_limt: unknown key (did you mean 'torque_limit'?)"),
 ])
 def test_missing_inputs_are_one_line_errors(args, text, tmp_path):
   """Run from an empty directory (configs named by absolute path), so nothing a user has
   in results/ changes the answer."""
   args = [str(ROOT / a) if a.startswith("configs/") and a != "configs/nope.toml" else a for a in args]
   _one_line_error(cli_run(*args, cwd=tmp_path), text)
+
+
+def test_from_a_step_the_parent_does_not_hold_is_refused_before_jax(toy, tmp_path):
+  """--from DIR@STEP names the steps DIR holds, in one line, before anything is imported
+  (no plan line comes first); a directory without checkpoints is refused the same way."""
+  _, out = toy
+  proc = cli_run("run", DEFAULT, "--from", f"{out}@12345", "--out", tmp_path / "b")
+  _one_line_error(proc, f"no checkpoint at step 12,345; {out} has 200, 400")
+  bare = tmp_path / "bare"
+  shutil.copytree(out, bare, ignore=shutil.ignore_patterns("checkpoints"))
+  _one_line_error(cli_run("run", DEFAULT, "--from", bare, "--out", tmp_path / "c"), "holds no checkpoint to start from")
+
+
+def test_the_plan_line_counts_in_the_singular_too():
+  from pimax import config
+  from pimax.engine import api
+  one = config.from_dict(dict(name="one", robots=[1], control=["split"], seeds=1, steps=400, chunk=200,
+                              checkpoint_every=400))
+  assert "one: 1 run in 1 cohort (1-2)," in api.announce(api.make_plan(one), threads=1)
 
 
 def test_from_is_checked_before_the_output_directory(toy, tmp_path):
@@ -139,6 +162,7 @@ def test_the_default_config_at_smoke_size_through_the_cli(tmp_path):
   assert proc.returncode == 0, proc.stdout + proc.stderr
   log = proc.stdout
   assert "1-2" in log and "3-6" in log and "next: pimax report" in log and "standard deviation over seeds" in log
+  assert "note: checkpoint_every=10,000 > steps=200: the one checkpoint is at the end" in proc.stderr
   rows = (out / "summary.csv").read_text().splitlines()
   assert len(rows) == 3 and rows[0].startswith("run,cohort,label,robots,control,bins,seed,status")
   meta = json.loads((out / "config.json").read_text())

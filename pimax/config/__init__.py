@@ -21,7 +21,7 @@ import math
 import pathlib
 import tomllib
 
-from pimax.config.checks import _check_type, _fields, _is_int, validate
+from pimax.config.checks import _check_type, _fields, _is_int, did_you_mean, validate
 from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
                                  SIMULATORS, ConfigError, Experiment, Init, LearningPoint, Learning, Metrics, Run, controllers,
                                  dotted, label, resolved_params, sensor_states)
@@ -40,7 +40,7 @@ def _merge(cls, base: dict, data: dict, prefix: str = "") -> dict:
   for key, value in data.items():
     full = prefix + key
     if key not in fields:
-      raise ConfigError(f"{full}: unknown key; allowed are {', '.join(fields)}")
+      raise ConfigError(f"{full}: unknown key{did_you_mean(key, fields)}; allowed are {', '.join(fields)}")
     typ = fields[key]
     if dataclasses.is_dataclass(typ):
       if not isinstance(value, dict):
@@ -114,6 +114,10 @@ def load(path: str | pathlib.Path | None, sets: list[str] = ()) -> Experiment:
   data: dict = {}
   if path is not None:
     path = pathlib.Path(path)
+    if path.is_dir():
+      raise ConfigError(f"config file {str(path)!r} is a directory; name one of its files, e.g. "
+                        f"{str(path / 'default.toml')!r}" if (path / "default.toml").is_file() else
+                        f"config file {str(path)!r} is a directory, not an experiment file (TOML)")
     if not path.is_file():
       raise ConfigError(f"config file {str(path)!r} does not exist")
     try:

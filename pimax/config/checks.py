@@ -6,6 +6,7 @@ checks run on the parameters, not a model.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import typing
 from typing import Any
 
@@ -176,7 +177,7 @@ def _validate_physics(exp: Experiment) -> None:
   types = chain_params.field_types()
   for key, value in exp.physics:
     if key not in types:
-      raise ConfigError(f"physics.{key}: unknown key; allowed are {', '.join(types)}")
+      raise ConfigError(f"physics.{key}: unknown key{did_you_mean(key, types)}; allowed are {', '.join(types)}")
     if isinstance(value, tuple):
       if key in chain_params.STATIC:
         raise ConfigError(f"physics.{key}={_r(value)}: cannot be swept (it changes the program); "
@@ -196,3 +197,9 @@ def _validate_physics(exp: Experiment) -> None:
   if len(dts) > 1:
     raise ConfigError(f"physics: timestep * substeps differs between sweep points ({dts} s); "
                       f"all runs of an experiment share one control period")
+
+
+def did_you_mean(key: str, allowed) -> str:
+  """' (did you mean 'seeds'?)' for a key close to an allowed one, else ''."""
+  close = difflib.get_close_matches(key, list(allowed), n=1)
+  return f" (did you mean {close[0]!r}?)" if close else ""

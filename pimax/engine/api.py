@@ -70,7 +70,8 @@ def announce(plan: plan_mod.Plan, threads: int | None) -> str:
   """The run's first line: what runs where, before anything is compiled."""
   where = (f"MuJoCo C on {threads or default_threads()} CPU threads" if plan.simulator == "mujoco"
            else f"MJX ({plan.impl}) on {plan.devices} {plan.backend} device(s)")
-  return (f"pimax: {plan.exp.name}: {len(plan.runs)} runs in {len(plan.cohorts)} cohorts "
+  runs, cohorts = len(plan.runs), len(plan.cohorts)
+  return (f"pimax: {plan.exp.name}: {runs} run{'s' * (runs != 1)} in {cohorts} cohort{'s' * (cohorts != 1)} "
           f"({', '.join(c.label for c in plan.cohorts)}), {plan.exp.steps:,} control steps each; "
           f"physics: {where} ({plan.simulator_why}); learning on {plan.devices} {plan.backend} device(s)")
 

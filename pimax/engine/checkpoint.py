@@ -13,6 +13,7 @@ import pathlib
 
 import orbax.checkpoint as ocp
 
+from pimax import results
 from pimax.engine import program
 
 
@@ -35,10 +36,7 @@ def save(mngr: ocp.CheckpointManager, step: int, engine: program.Engine, state: 
 
 def steps(out: pathlib.Path) -> list[int]:
   """The finished checkpoints' steps, oldest first."""
-  d = pathlib.Path(out) / "checkpoints"
-  if not d.is_dir():
-    return []
-  return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
+  return results.checkpoint_steps(out)
 
 
 def _step(out: pathlib.Path, step: int | None) -> int:
