@@ -113,10 +113,15 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _prog() -> str:
-  """The command as the user typed it, for the hints we print ('.venv/bin/pimax' where that is
-  what ran; 'pimax' for `python -m pimax.cli` or an activated environment)."""
+  """The command for the hints pimax prints, as the user can type it: 'pimax' where the pimax
+  on PATH is the one that ran (an activated environment, an installed tool) or for `python -m
+  pimax.cli`; else the path that ran ('.venv/bin/pimax'). Every hint and message uses it."""
+  import shutil
   here = pathlib.Path(sys.argv[0]) if sys.argv and sys.argv[0] else pathlib.Path("pimax")
   if here.name != "pimax" or not here.parent.name:
+    return "pimax"
+  on_path = shutil.which("pimax")
+  if on_path and pathlib.Path(on_path).resolve() == here.resolve():
     return "pimax"
   try:
     return str(here.relative_to(pathlib.Path.cwd())) if here.is_absolute() else str(here)
@@ -252,17 +257,17 @@ def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = Fa
   """Imports JAX and the engine, runs ``call(api)``, prints the run's table; Ctrl-C, in any
   phase, ends it with exit code 130 and the step that is safe (`pimax.stopper`)."""
   from pimax import stopper
-  stopper.watch(out, steps, resume)
+  stopper.watch(out, steps, resume, _prog())
   _maybe_distributed()
   from pimax.engine import api, loop
   try:
     plan, rows, timing = call(api)
   except loop.Interrupted as e:
     if e.step is None:
-      print("pimax: interrupted before the first checkpoint; rerun the same `pimax run` command to start "
+      print(f"pimax: interrupted before the first checkpoint; rerun the same `{_prog()} run` command to start "
             "again", file=sys.stderr)
     else:
-      print(f"pimax: interrupted; step {e.step:,} is saved: `pimax resume {e.out}` continues from it",
+      print(f"pimax: interrupted; step {e.step:,} is saved: `{_prog()} resume {e.out}` continues from it",
             file=sys.stderr)
     return EXIT_INTERRUPTED
   _table(plan, rows, timing, out)
@@ -313,7 +318,10 @@ def _table(plan, rows, timing, out: pathlib.Path) -> None:
         f"run {r['run']} ({r['label']}, seed {r['seed']}) at step {r['failed_at']}" for r in failed))
   print(f"wrote {out}/summary.csv, cohort_*.npz, intrinsic_pi.png, config.json, timing.json, checkpoints/")
   report_dir = out.parent if plan.exp.learning.frozen and out.name == "analysis" else out
-  print(f"next: {_prog()} report {report_dir}")
+  if report_dir == out:
+    print(f"next: {_prog()} analyze {out}, then {_prog()} report {out} (the report draws the analysis run)")
+  else:
+    print(f"next: {_prog()} report {report_dir}")
 
 
 if __name__ == "__main__":

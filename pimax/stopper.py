@@ -27,20 +27,20 @@ def _in_progress(ckpt: pathlib.Path) -> bool:
   return ckpt.is_dir() and any(not p.name.isdigit() for p in ckpt.iterdir() if p.is_dir())
 
 
-def message(out: pathlib.Path, steps: int | None, resume: bool) -> str:
+def message(out: pathlib.Path, steps: int | None, resume: bool, prog: str = "pimax") -> str:
   """What an interrupted run says: the step a finished checkpoint holds and how to continue."""
   from pimax import results
   have = results.checkpoint_steps(out)
   if not have:
-    again = "`pimax resume` it again" if resume else "rerun the same `pimax run` command"
+    again = f"`{prog} resume` it again" if resume else f"rerun the same `{prog} run` command"
     return f"pimax: interrupted before the first checkpoint; {again} to start again"
   if steps is not None and have[-1] >= steps and not (out / "summary.csv").is_file():
     return (f"pimax: interrupted while writing the results; step {have[-1]:,} (the last) is saved: "
-            f"`pimax resume {out}` writes them")
-  return f"pimax: interrupted; step {have[-1]:,} is saved: `pimax resume {out}` continues from it"
+            f"`{prog} resume {out}` writes them")
+  return f"pimax: interrupted; step {have[-1]:,} is saved: `{prog} resume {out}` continues from it"
 
 
-def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False) -> None:
+def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False, prog: str = "pimax") -> None:
   """From now on, Ctrl-C (SIGINT) ends this process with exit code 130 and `message`."""
   out = pathlib.Path(out)
   r, w = os.pipe()
@@ -60,7 +60,7 @@ def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False) -> 
         f.flush()
       except Exception:  # a closed stream: nothing to flush
         pass
-    os.write(2, ("\n" + message(out, steps, resume) + "\n").encode())
+    os.write(2, ("\n" + message(out, steps, resume, prog) + "\n").encode())
     os._exit(EXIT_INTERRUPTED)
 
   threading.Thread(target=wait, name="pimax-ctrl-c", daemon=True).start()

@@ -100,6 +100,23 @@ def test_from_a_step_the_parent_does_not_hold_is_refused_before_jax(toy, tmp_pat
   _one_line_error(cli_run("run", DEFAULT, "--from", bare, "--out", tmp_path / "c"), "holds no checkpoint to start from")
 
 
+def test_hints_say_pimax_where_the_pimax_on_path_is_the_one_that_ran(tmp_path, monkeypatch):
+  """One rule for every hint and message: the path that ran ('venv/bin/pimax'), or 'pimax'
+  where typing that runs the same file (an activated environment)."""
+  from pimax import cli, stopper
+  exe = tmp_path / "venv" / "bin" / "pimax"
+  exe.parent.mkdir(parents=True)
+  exe.write_text("")
+  exe.chmod(0o755)
+  monkeypatch.chdir(tmp_path)
+  monkeypatch.setattr(sys, "argv", [str(exe)])
+  monkeypatch.setenv("PATH", str(tmp_path / "elsewhere"))
+  assert cli._prog() == "venv/bin/pimax"
+  assert "`venv/bin/pimax run` command" in stopper.message(tmp_path / "run", 10, False, cli._prog())
+  monkeypatch.setenv("PATH", str(exe.parent))
+  assert cli._prog() == "pimax"
+
+
 def test_the_plan_line_counts_in_the_singular_too():
   from pimax import config
   from pimax.engine import api
@@ -161,7 +178,8 @@ def test_the_default_config_at_smoke_size_through_the_cli(tmp_path):
   proc = cli_run("run", DEFAULT, "--out", out, "--set", "steps=200", "--set", "chunk=100", "--set", "seeds=1")
   assert proc.returncode == 0, proc.stdout + proc.stderr
   log = proc.stdout
-  assert "1-2" in log and "3-6" in log and "next: pimax report" in log and "standard deviation over seeds" in log
+  assert "1-2" in log and "3-6" in log and "standard deviation over seeds" in log
+  assert f"next: pimax analyze {out}, then pimax report {out}" in log  # analyze first, as the README says
   assert "note: checkpoint_every=10,000 > steps=200: the one checkpoint is at the end" in proc.stderr
   rows = (out / "summary.csv").read_text().splitlines()
   assert len(rows) == 3 and rows[0].startswith("run,cohort,label,robots,control,bins,seed,status")
