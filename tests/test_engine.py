@@ -44,9 +44,9 @@ def test_toy_run_writes_every_result(toy):
   assert (seg["kind"], seg["simulator"], seg["end_step"], seg["steps"]) == ("run", "mujoco", 400, 400)
   assert seg["wall_s"] > 0 and seg["threads"] >= 1 and "model" in seg["machine"]["cpu"]
   phases = seg["phases_s"]  # every phase of the run timed, each a share of the process's time
-  assert set(phases) == {"imports_s", "plan_s", "build_s", "checkpoints_s", "results_s", "figure_s"}, phases
+  assert set(phases) == {"imports_s", "plan_s", "build_s", "run_s", "checkpoints_s", "results_s", "figure_s"}, phases
   assert all(v >= 0 for v in phases.values()) and phases["checkpoints_s"] > 0 and phases["figure_s"] > 0
-  assert phases["checkpoints_s"] < seg["wall_s"]
+  assert phases["checkpoints_s"] < phases["run_s"] and phases["run_s"] >= seg["wall_s"], (phases, seg)
 
 
 def test_resume_continues_bit_exactly(toy, tmp_path):

@@ -106,15 +106,18 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
   clock.lap("build_s")
   seg = segment(plan, kind, threads, clock.phases)
   state, streams, timing = loop.run(engine, state, out, 0, quiet, seg)
+  clock.lap("run_s")
   rows = _finish(engine, state, streams, out, meta, clock)
   return plan, rows, _final_timing(out, timing, clock)
 
 
 class _Phases:
   """The wall time of a run's phases, for timing.json's ``phases_s``: imports (from pimax's
-  first import), plan, build (worlds, programs' tracing, the fresh, seeded or restored state; compiling
-  the first chunk is the loop's `compile_and_first_chunk_s`), checkpoints (the loop's), results
-  (final arrays, recorded PI, files) and the end-of-run figure."""
+  first import), plan, build (worlds, programs' tracing, the fresh, seeded or restored state),
+  run (the loop: compiling and the first chunk, the chunks, and the checkpoints, of which
+  ``checkpoints_s`` is the loop's handing them to orbax and waiting), results (final arrays,
+  recorded PI, files) and the end-of-run figure. Together they are the process's time after
+  pimax was imported, but its exit."""
 
   def __init__(self):
     now = time.perf_counter()
@@ -187,6 +190,7 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
   state = engine.from_saveable(saved)
   clock.lap("build_s")
   state, streams, timing = loop.run(engine, state, out, step, quiet, segment(plan, "resume", threads, clock.phases))
+  clock.lap("run_s")
   rows = _finish(engine, state, streams, out, meta, clock)
   return plan, rows, _final_timing(out, timing, clock)
 
