@@ -1,8 +1,10 @@
 """The previous engine's learning step, one run of one cohort at a time: a test oracle.
 
 `pimax.engine.runs` lays every run of a program out flat and batches each operation over all
-cohorts; it must compute exactly what this per-run, per-cohort version computes (vmapped over
-a cohort's runs), bit for bit. Kept here, not in the package. A control step is
+cohorts; it must compute exactly what this per-run, per-cohort version computes (mapped over
+a cohort's runs one at a time, `lax.map`), bit for bit. Both batch their reductions in the
+same fixed-shape blocks (`pimax.engine.blocks`), whose bits do not depend on what else a block
+holds: a run's controllers here, every run's in the flat layout. Kept here, not in the package. A control step is
 (docs/method.md §1-§5):
 
   `act`    every controller samples its action from alpha[s] -> wheel commands at bin centres
@@ -24,6 +26,7 @@ import numpy as np
 
 from pimax import config as cfg, maps, rule, schedules
 from pimax.engine import metrics as M
+from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block
 from pimax.engine.plan import CohortSpec
 
 
@@ -112,7 +115,7 @@ def init(spec: CohortSpec, exp: cfg.Experiment, params: RunParams, sensors) -> R
 def act(spec: CohortSpec, st: RunState):
   """Every controller's action and the wheel commands. Returns (commands (2r,), carry)."""
   key, k_act, k_noise = jax.random.split(st.key, 3)
-  a = jax.vmap(rule.act, in_axes=(0, 0, 0))(jax.random.split(k_act, spec.n_ctrl), st.learner, st.s)
+  a = blocked(rule.act_on, rule_block(spec.n_states))(jax.random.split(k_act, spec.n_ctrl), st.learner.alpha, st.s)
   return M.bin_centre(wheel_actions(spec, a), spec.bins), (a, key, k_noise)
 
 
@@ -132,7 +135,8 @@ def learn(spec: CohortSpec, exp: cfg.Experiment, params: RunParams, st: RunState
     learner = st.learner
   else:
     eta = schedules.eta(params.schedule, st.learner.n[0] + 1, params.eta0, params.eta_min, params.k0)
-    learner = jax.vmap(lambda l, s, a, t: rule.update(l, s, a, t, eta, params.floor))(st.learner, st.s, a, s_next)
+    learner = blocked(lambda l, s, a, t: rule.update(l, s, a, t, eta, params.floor),
+                      rule_block(spec.n_states))(st.learner, st.s, a, s_next)
   keep = lambda new, old: jax.tree.map(lambda x, y: jnp.where(failed, y, x), new, old)
   t = st.t
   live = jnp.where(failed, 0, 1).astype(jnp.int32)
@@ -168,11 +172,12 @@ def log(spec: CohortSpec, exp: cfg.Experiment, st: RunState) -> RunState:
   m, z = exp.metrics, spec.sizes
   li = st.t // m.log_every - 1
   ok = st.failed_at < 0
-  pi = jax.vmap(rule.intrinsic_pi)(st.learner)
+  pi = blocked(rule.intrinsic_pi, rule_block(spec.n_states))(st.learner)
+  entropy = lambda counts: blocked(M.entropy_of_counts, RUN_BLOCK)(counts[None])[0]
   st = st.replace(pi_log=st.pi_log.at[li].set(jnp.where(ok, pi, jnp.nan)),
-                  cov_log=st.cov_log.at[li].set(jnp.where(ok, M.entropy_of_counts(st.cov_counts), jnp.nan)))
+                  cov_log=st.cov_log.at[li].set(jnp.where(ok, entropy(st.cov_counts), jnp.nan)))
   end = (st.t % m.coverage_window) == 0
   wi = jnp.clip(st.t // m.coverage_window - 1, 0, z.windows - 1)
-  h = M.entropy_of_counts(st.win_counts)
+  h = entropy(st.win_counts)
   return st.replace(win_log=st.win_log.at[wi].set(jnp.where(end & ok, h, st.win_log[wi])),
                     win_counts=jnp.where(end, 0, st.win_counts))

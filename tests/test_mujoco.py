@@ -58,10 +58,9 @@ def test_flat_learning_is_bitwise_the_per_cohort_step():
 
     def ref_step(rs, x, spec=spec, p=p):
       s, c, b, k = x
-      cmd, carry = jax.vmap(lambda q: percohort.act(spec, q))(rs)
-      rs, (_, a), _ = jax.vmap(lambda pp, q, ss, cc, bb, cr: percohort.learn(spec, exp, pp, q, ss, cc, bb, cr))(
-          p, rs, s, c, b, carry)
-      rs = jax.lax.cond((k + 1) % LOG == 0, lambda q: jax.vmap(lambda r: percohort.log(spec, exp, r))(q),
+      cmd, carry = jax.lax.map(lambda q: percohort.act(spec, q), rs)
+      rs, (_, a), _ = jax.lax.map(lambda xs: percohort.learn(spec, exp, *xs), (p, rs, s, c, b, carry))
+      rs = jax.lax.cond((k + 1) % LOG == 0, lambda q: jax.lax.map(lambda r: percohort.log(spec, exp, r), q),
                         lambda q: q, rs)
       return rs, (cmd, a)
 
