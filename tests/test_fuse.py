@@ -3,8 +3,8 @@
 MJX: a batch per chain length ("length") and every chain length in one MJX world ("world") agree to
 float32 rounding (a larger batch rounds differently, chains sharing a world share the
 solver's convergence test). MuJoCo C: every simulation is its own, so a program per cohort and
-one program for every cohort ("length") give bit-identical runs in these small layouts (at the
-grid's size the batched learning's rounding can depend on what shares its batch: README).
+one program for every cohort ("length") give bit-identical runs, in these small layouts and
+beside the grid's chains (the learning's reductions run in fixed-shape blocks: engine/blocks.py).
 """
 
 import numpy as np
