@@ -263,12 +263,7 @@ def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = Fa
   try:
     plan, rows, timing = call(api)
   except loop.Interrupted as e:
-    if e.step is None:
-      print(f"pimax: interrupted before the first checkpoint; rerun the same `{_prog()} run` command to start "
-            "again", file=sys.stderr)
-    else:
-      print(f"pimax: interrupted; step {e.step:,} is saved: `{_prog()} resume {e.out}` continues from it",
-            file=sys.stderr)
+    print(stopper.message(e.out, steps, resume, _prog()), file=sys.stderr)
     return EXIT_INTERRUPTED
   _table(plan, rows, timing, out)
   return 0

@@ -22,8 +22,6 @@ def chain_indices(model: mujoco.MjModel, chains: Sequence[int]) -> list[chain_mo
   return [chain_model.indices(model, n, k, len(chains)) for k, n in enumerate(chains)]
 
 
-
-
 def state_size(model: mujoco.MjModel) -> int:
   return mujoco.mj_stateSize(model, STATE_SPEC)
 

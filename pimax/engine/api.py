@@ -103,12 +103,7 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
     results.write_config(out, meta)
     if seeded:
       results.write_seed(out, seeded)
-  clock.lap("build_s")
-  seg = segment(plan, kind, threads, clock.phases)
-  state, streams, timing = loop.run(engine, state, out, 0, quiet, seg)
-  clock.lap("run_s")
-  rows = _finish(engine, state, streams, out, meta, clock)
-  return plan, rows, _final_timing(out, timing, clock)
+  return plan, *_loop_and_finish(engine, state, out, 0, quiet, meta, clock, segment(plan, kind, threads, clock.phases))
 
 
 class _Phases:
@@ -130,12 +125,18 @@ class _Phases:
     self._t = now
 
 
-def _final_timing(out: pathlib.Path, timing: dict, clock: _Phases) -> dict:
-  """The loop's last timing record with the phases after it, rewritten into timing.json."""
+def _loop_and_finish(engine: program.Engine, state: program.State, out: pathlib.Path, start: int, quiet: bool,
+                     meta: dict, clock: _Phases, seg: dict) -> tuple[list[dict], dict]:
+  """The loop from ``start``, then the results: (rows, timing), the segment's last timing
+  record carrying every phase and rewritten into timing.json."""
+  clock.lap("build_s")
+  state, streams, timing = loop.run(engine, state, out, start, quiet, seg)
+  clock.lap("run_s")
+  rows = _finish(engine, state, streams, out, meta, clock)
   timing = dict(timing, phases_s=dict(clock.phases))
   if sharding.is_writer():
     results.write_timing(out, timing)
-  return timing
+  return rows, timing
 
 
 def segment(plan: plan_mod.Plan, kind: str, threads: int | None, phases: dict | None = None) -> dict:
@@ -188,11 +189,8 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
   engine = program.build(plan, threads=threads)
   step, saved = checkpoint.restore(out, engine)
   state = engine.from_saveable(saved)
-  clock.lap("build_s")
-  state, streams, timing = loop.run(engine, state, out, step, quiet, segment(plan, "resume", threads, clock.phases))
-  clock.lap("run_s")
-  rows = _finish(engine, state, streams, out, meta, clock)
-  return plan, rows, _final_timing(out, timing, clock)
+  return plan, *_loop_and_finish(engine, state, out, step, quiet, meta, clock,
+                                 segment(plan, "resume", threads, clock.phases))
 
 
 def resume_note(exp: cfg.Experiment) -> str:

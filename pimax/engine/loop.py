@@ -57,6 +57,11 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
     return dict(segment or {}, began=began, start_step=start, end_step=now, steps=now - start, wall_s=wall,
                 compile_and_first_chunk_s=first, control_steps_per_s_after_first_chunk=rate)
 
+  def saving(fn, *args) -> None:  # a checkpoint handed to orbax, or waited for: timed as such
+    t = time.perf_counter()
+    fn(*args)
+    phases["checkpoints_s"] = phases.get("checkpoints_s", 0.0) + time.perf_counter() - t
+
   def record(now: int) -> None:
     if sharding.is_writer():
       results.write_timing(out, timing(now))
@@ -84,13 +89,9 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
         done = step - (start + exp.chunk)
         bar.set_postfix_str(f"{done * n_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s")
       if step % exp.checkpoint_every == 0 or step == exp.steps:
-        t_save = time.perf_counter()
-        checkpoint.save(mngr, step, engine, state)
-        phases["checkpoints_s"] = phases.get("checkpoints_s", 0.0) + time.perf_counter() - t_save
+        saving(checkpoint.save, mngr, step, engine, state)
         record(step)
-    t_save = time.perf_counter()
-    mngr.wait_until_finished()
-    phases["checkpoints_s"] = phases.get("checkpoints_s", 0.0) + time.perf_counter() - t_save
+    saving(mngr.wait_until_finished)
   except KeyboardInterrupt:
     mngr.wait_until_finished()
     have = checkpoint.steps(out)
