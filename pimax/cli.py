@@ -98,6 +98,10 @@ def _parser() -> argparse.ArgumentParser:
   slim.add_argument("--drop-model", action="store_true",
                     help="drop each controller's learned transition model (delta, the largest table; no figure reads it)")
 
+  mig = sub.add_parser("migrate", help="record in DIR's config.json what an earlier pimax left unsaid (once)",
+                       formatter_class=fmt)
+  mig.add_argument("dirs", type=pathlib.Path, nargs="+", metavar="DIR", help="results directories (and their analysis runs)")
+
   tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)
   tab.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/tabular"), help="results directory")
   tab.add_argument("--world", default="noisy_identity", help="identity, noisy_identity or lag")
@@ -135,6 +139,9 @@ def main(argv=None) -> int:
   if extra:  # unknown options are the subcommand's to name, with its own usage
     sub = next(a for a in parser._actions if a.dest == "cmd").choices[args.cmd]
     sub.error(f"unrecognized arguments: {' '.join(extra)}")
+  # Figures are files: matplotlib draws without a display (the one place the backend is chosen;
+  # as an environment default, so that it costs no import and a user's own choice stands).
+  os.environ.setdefault("MPLBACKEND", "Agg")
   try:
     check_threads(getattr(args, "threads", None))
     return _dispatch(args)
@@ -200,6 +207,15 @@ def _dispatch(args) -> int:
                         model=not args.drop_model)
     print(f"{args.dir}: removed {', '.join(info['removed']) or 'nothing'}; trimmed {len(info['trimmed'])} "
           f"file(s) (slim.json says what)")
+    return 0
+  if args.cmd == "migrate":
+    from pimax import migrate
+    for d in args.dirs:
+      done = migrate.migrate(d)
+      for f, lacks in done:
+        print(f"{f}: recorded {', '.join(lacks)}")
+      if not done:
+        print(f"{d}: already current")
     return 0
   if args.cmd == "tabular":
     for name, value, low in (("--n", args.n, 2), ("--steps", args.steps, 1), ("--seeds", args.seeds, 1),

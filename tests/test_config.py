@@ -222,13 +222,18 @@ def test_fuse_auto_is_one_world_on_a_gpu_and_a_batch_per_length_on_a_cpu():
 def test_resume_of_a_warp_gpu_run_says_what_holds():
   """Warp's default atomics are not reproducible on a GPU (measured): resume says so, and says
   how to get bitwise resumes; with deterministic atomics it promises bit-for-bit."""
-  from pimax.engine import api
+  from pimax.engine import simulator
+  mjx = simulator.get("mjx")
   exp = config.from_dict(dict(robots=[1], control=["split"], impl="warp"))
   assert not exp.warp_deterministic
-  note = api.resume_note(exp)
+  note = mjx.resume_note(plan_mod.make_plan(exp, backend="gpu"))
   assert "not bit for bit" in note and "warp_deterministic = true" in note
-  note = api.resume_note(config.with_sets(exp, ["warp_deterministic=true"]))
+  note = mjx.resume_note(plan_mod.make_plan(config.with_sets(exp, ["warp_deterministic=true"]), backend="gpu"))
   assert "not bit for bit" not in note and "bit for bit" in note
+  # On a CPU (and for MJX's jax implementation, and for MuJoCo C) a resume is bitwise: no note.
+  assert mjx.resume_note(plan_mod.make_plan(exp, backend="cpu")) is None
+  c = config.from_dict(dict(robots=[1], control=["split"], simulator="mujoco"))
+  assert simulator.get("mujoco").resume_note(plan_mod.make_plan(c, backend="cpu")) is None
 
 
 def test_analysis_of_the_paper_config_validates(monkeypatch):

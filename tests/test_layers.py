@@ -48,7 +48,7 @@ def _reaches(graph, start) -> set:
 
 def test_the_graph_is_read():
   graph = _graph()
-  assert "pimax.engine.program" in graph["pimax.engine.api"] and "pimax.config" in graph["pimax.results"]
+  assert "pimax.engine.program" in graph["pimax.engine.api"] and "pimax.config" in graph["pimax.results.files"]
   assert len(graph) > 30
 
 
@@ -60,8 +60,10 @@ def test_no_import_cycle():
 
 def test_results_is_a_leaf_and_the_report_does_not_reach_the_engine():
   graph = _graph()
-  assert _reaches(graph, "pimax.results") <= {"pimax", "pimax.config", "pimax.config.schema", "pimax.config.checks",
-                                              "pimax.chain", "pimax.chain.params"}
+  leaf = {"pimax", "pimax.config", "pimax.config.names", "pimax.config.schema", "pimax.config.checks", "pimax.chain",
+          "pimax.chain.params"}
+  assert {d for d in _reaches(graph, "pimax.results") if not d.startswith("pimax.results.")} <= leaf
+  assert "pimax.results.files" in _reaches(graph, "pimax.results")
   for m in ("pimax.report.report", "pimax.report.figures", "pimax.report.animate", "pimax.report.stats"):
     assert not {d for d in _reaches(graph, m) if d.startswith("pimax.engine")}, m
 

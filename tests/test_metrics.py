@@ -1,4 +1,5 @@
-"""The metrics against plain NumPy on small inputs with known answers."""
+"""The metrics against plain NumPy on small inputs with known answers, and the recorded-data
+PI against an independent float64 reference at the real record length."""
 
 import math
 
@@ -7,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pimax.engine import metrics as M
+from pimax.engine import finals as F, metrics as M
 
 
 def _entropy(counts):
@@ -50,10 +51,10 @@ def test_transfer_pi_matches_numpy(size, n):
   rng = np.random.default_rng(size)
   x = rng.integers(0, size, n)
   x[1::3] = x[0:-1:3]  # some structure
-  plug, mm = M.transfer_pi(jnp.asarray(x), size)
+  plug, mm = F.transfer_pi(x, size)
   want = _transfer(x, size)
-  assert float(plug) == pytest.approx(want[0], abs=2e-4)
-  assert float(mm) == pytest.approx(want[1], abs=2e-4)
+  assert float(plug) == pytest.approx(want[0], abs=1e-9)
+  assert float(mm) == pytest.approx(want[1], abs=1e-9)
 
 
 def test_recorded_pi_null_is_the_bias_of_an_unstructured_stream():
@@ -67,30 +68,30 @@ def test_recorded_pi_null_is_the_bias_of_an_unstructured_stream():
     x[t] = x[t - 1] if rng.random() < 0.9 else rng.integers(size)
   shifts = M.null_shifts(jax.random.key(0), 20, n - 1)
   assert shifts.shape == (20,) and int(shifts.min()) >= (n - 1) // 10 and int(shifts.max()) < n - 1 - (n - 1) // 10
-  plug, _ = M.transfer_pi(jnp.asarray(x), size)
-  null, null_mm = (np.asarray(v) for v in M.transfer_pi_null(jnp.asarray(x), size, shifts))
+  plug, _ = F.transfer_pi(x, size)
+  null, null_mm = (np.asarray(v) for v in F.transfer_pi_null(x, size, np.asarray(shifts)))
   assert float(plug) > 2.0
   bias = (size - 1) ** 2 / (2 * n * math.log(2))
   assert bias < null.mean() < 0.1 * float(plug)
   a, b = x[:-1], np.roll(x[1:], int(shifts[3]))  # the same estimator, by hand, for one shift
   h = lambda c: _entropy(np.bincount(c))
-  assert null[3] == pytest.approx(h(a) + h(b) - h(a * size + b), abs=2e-4)
+  assert null[3] == pytest.approx(h(a) + h(b) - h(a * size + b), abs=1e-9)
   k = lambda c: len(np.unique(c))
   mm = (k(a) - 1 + k(b) - 1 - (k(a * size + b) - 1)) / (2 * len(a) * math.log(2))  # Miller–Madow, same pairs
-  assert null_mm[3] == pytest.approx(null[3] + mm, abs=2e-4) and np.all(null_mm < null)  # MM removes part of the bias
+  assert null_mm[3] == pytest.approx(null[3] + mm, abs=1e-9) and np.all(null_mm < null)  # MM removes part of the bias
   iid = rng.integers(0, size, n)
-  assert float(M.transfer_pi(jnp.asarray(iid), size)[0]) == pytest.approx(bias, rel=0.3)
+  assert float(F.transfer_pi(iid, size)[0]) == pytest.approx(bias, rel=0.3)
 
 
 def test_recorded_pi_of_a_stream_of_wheel_pairs():
   rng = np.random.default_rng(2)
   stream = rng.integers(0, 30, (3000, 4)).astype(np.uint8)  # two robots
-  plug, mm = M.recorded_pi(jnp.asarray(stream), 30)
+  plug, mm = F.recorded_pi(stream, 30)
   for r in range(2):
     joint = stream[:, 2 * r].astype(int) + 30 * stream[:, 2 * r + 1].astype(int)
     want = _transfer(joint, 900)
-    assert float(plug[r]) == pytest.approx(want[0], abs=2e-4) and float(mm[r]) == pytest.approx(want[1], abs=2e-4)
-  null, null_mm = (np.asarray(v) for v in M.recorded_pi_null(jnp.asarray(stream), 30, jnp.array([500, 1500])))
+    assert float(plug[r]) == pytest.approx(want[0], abs=1e-9) and float(mm[r]) == pytest.approx(want[1], abs=1e-9)
+  null, null_mm = (np.asarray(v) for v in F.recorded_pi_null(stream, 30, [500, 1500]))
   assert null.shape == null_mm.shape == (2, 2)
   h = lambda c: _entropy(np.bincount(c))
   for r in range(2):
@@ -98,4 +99,32 @@ def test_recorded_pi_of_a_stream_of_wheel_pairs():
     a, b = joint[:-1], joint[1:]
     for k, tau in enumerate((500, 1500)):  # the second stream shifted circularly, the marginals kept
       shifted = np.roll(b, tau)
-      assert null[r, k] == pytest.approx(h(a) + h(shifted) - h(a * 900 + shifted), abs=2e-4)
+      assert null[r, k] == pytest.approx(h(a) + h(shifted) - h(a * 900 + shifted), abs=1e-9)
+
+
+def _reference_pi(x, size):
+  """I(X_t; X_{t+1}) in bits as sum over the pairs' cells of p_ab log2(p_ab / (p_a p_b)),
+  counted with Counter and summed with math.fsum: another formula and another summation than
+  `finals` (log N - sum n log n / N per entropy, by bincount)."""
+  from collections import Counter
+  a, b = x[:-1].tolist(), x[1:].tolist()
+  n = len(a)
+  ca, cb, cab = Counter(a), Counter(b), Counter(zip(a, b))
+  return math.fsum(k / n * math.log2(k * n / (ca[i] * cb[j])) for (i, j), k in cab.items())
+
+
+def test_recorded_pi_at_the_real_record_length_is_float64_exact():
+  """5 * 10^5 steps of 900 joint states (30 bins, the paper's record): within 1e-9 bits of the
+  reference (the float32 estimator before it was 6.8e-7 bits off on this stream)."""
+  rng = np.random.default_rng(5)
+  n, size = 500_000, 900
+  x = rng.integers(0, size, n)
+  stay = rng.random(n) < 0.7
+  for t in np.flatnonzero(stay)[1:]:  # sticky: real PI, and long runs of repeats
+    x[t] = x[t - 1]
+  plug, _ = F.transfer_pi(x, size)
+  want = _reference_pi(x, size)
+  assert want > 1.0
+  assert abs(plug - want) < 1e-9, (plug, want)
+  stream = np.stack([x % 30, x // 30], axis=1).astype(np.uint8)  # the same as one robot's wheel pair
+  assert abs(float(F.recorded_pi(stream, 30)[0][0]) - want) < 1e-9

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from pimax import config, results
+from pimax.engine.finals import Finals
 from pimax.engine import api
 from pimax.report import animate, figures, report
 from tests.helpers import TOY, npz
@@ -17,7 +18,7 @@ LOGS = 4
 
 
 def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0, torque=None, frozen=False,
-               robots=(1, 3), control=("split", "combined"), bins=(4,)):
+               robots=(1, 3), control=("split", "combined"), bins=(4,), estimator="float64-counts"):
   """A results directory written through `results.write` from made-up arrays: 1-2, 1-1, 3-6,
   3-3 (or ``robots`` × ``control``) with 8 seeds; intrinsic PI that rises (or falls), 1-2 ending at ``single_pi`` bits,
   windowed coverage ``split_cov`` (split) and ``combined_cov`` (combined) plus noise; with
@@ -32,7 +33,11 @@ def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0,
   meta = dict(schema_version=config.SCHEMA_VERSION, experiment=exp.to_dict(),
               layout=dict(simulator="mujoco", backend="cpu", device_count=1),
               physics=[dict(point, timestep=0.01, substeps=10, arena_side=8.0, wheel_lag=0.5 + 0.1 * i)
-                       for i, point in enumerate(exp.physics_points())], software=dict(device="cpu"))
+                       for i, point in enumerate(exp.physics_points())], software=dict(device="cpu"),
+              simulator=dict(resolved="mujoco", why="made up", where="made-up data"),
+              estimators=dict(recorded_pi=estimator),
+              cohorts=[dict(index=i, robots=k[0], control=k[1], bins=k[2], runs=[r.index for r in v])
+                       for i, (k, v) in enumerate(exp.cohorts().items())])
   results.write_config(d, meta)
   cohorts = results.cohorts_of(exp, meta)
   rng = np.random.default_rng(0)
@@ -57,7 +62,7 @@ def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0,
                                    delta=np.full((n, C, S, S, S), 1.0 / S), n=np.full((n, C), 400),
                                    n_sa=np.zeros((n, C, S, S), np.int32))))
     rec = 3.0 + 0.1 * rng.standard_normal((n, c.robots))
-    finals.append((rec, rec + 0.01, np.full((n, c.robots, 3), 0.05), np.full((n, c.robots, 3), 0.01)))
+    finals.append(Finals(rec, rec + 0.01, np.full((n, c.robots, 3), 0.05), np.full((n, c.robots, 3), 0.01)))
   results.write(d, exp, cohorts, saved, finals, [None] * len(cohorts))
   return results.load(d)
 
@@ -108,12 +113,14 @@ def test_findings_come_in_the_order_of_the_swept_values(tmp_path):
 
 def test_directories_that_ran_parts_of_a_sweep_apart_are_reported_as_one(tmp_path):
   torque = [0.002, 0.004]
-  single = _synthetic(tmp_path / "single", robots=[1], control=["split"], split_cov=2.0, torque=torque)
+  single = _synthetic(tmp_path / "single", robots=[1], control=["split"], split_cov=2.0, torque=torque,
+                      estimator="float32-sorted")
   chains = _synthetic(tmp_path / "chains", robots=[3], control=["split"], split_cov=3.0, torque=torque)
   vs = "3: 3-6 explores more than 1-2 (windowed coverage entropy)"
   assert not any(f["finding"].startswith(vs) for f in report.findings(chains))  # no 1-2 to compare with
   joined = results.join(chains, single)
-  assert [c.label for c in joined.cohorts] == ["1-2", "3-6"] and joined.exp.robots == (1, 3)
+  assert [c.label for c in joined.cohorts] == ["1-2", "3-6"] and joined.robots == (1, 3)
+  assert joined.exp == chains.exp and joined.parts == (chains, single)
   assert len(joined.rows) == 32 and joined.dir == chains.dir
   held = _held(report.findings(joined))
   assert held[f"{vs} (torque_limit=0.002)"] and held[f"{vs} (torque_limit=0.004)"]
@@ -123,11 +130,37 @@ def test_directories_that_ran_parts_of_a_sweep_apart_are_reported_as_one(tmp_pat
   assert _held(json.loads((chains.dir / "findings.json").read_text())) == held
   md = (chains.dir / "report.md").read_text()
   assert "| 1-2, torque_limit=0.002 | 8 |" in md and f"from {single.dir}" in md
+  assert (f"The parts computed it differently (the two agree to within ~1e-6 bits on a 5·10^5-step record): "
+          f"{chains.dir}: float64, from the histogram's counts; {single.dir}: float32, summed over the sorted codes "
+          f"(an earlier pimax).") in md
   other = _synthetic(tmp_path / "other", robots=[1], control=["split"], torque=[0.002])
   with pytest.raises(results.NotResults, match="they differ in physics; only name, robots"):
     results.join(chains, other)
   with pytest.raises(results.NotResults, match="1-2: in more than one of"):
     results.join(single, single)
+
+
+def test_a_join_validates_its_parts_not_their_union(tmp_path):
+  """Split bins 3 and 16 beside combined bins 3 and 8: each part is an experiment, their union
+  (combined with bins 16) is not one, and the join reports all four configurations."""
+  split = _synthetic(tmp_path / "split", robots=[1], control=["split"], bins=(3, 16))
+  combined = _synthetic(tmp_path / "combined", robots=[1], control=["combined"], bins=(3, 8))
+  with pytest.raises(config.ConfigError, match="bins=16 with control='combined'"):
+    config.with_values(split.exp, dict(control=["split", "combined"]))
+  joined = results.join(split, combined)
+  assert [c.label for c in joined.cohorts] == ["1-2/b3", "1-2/b16", "1-1/b3", "1-1/b8"]
+  assert joined.bins == (3, 16, 8) and joined.controls == ("split", "combined")
+  report.report(split.dir, joined=(combined.dir,))
+  assert "| 1-1/b8 |" in (split.dir / "report.md").read_text()
+
+
+def test_rows_are_read_only_and_the_lag_column_is_new_rows(tmp_path):
+  res = _synthetic(tmp_path / "r", robots=[1], control=["split"], torque=[0.002, 0.004])
+  with pytest.raises(TypeError):
+    res.rows[0]["intrinsic_pi_final"] = 0.0
+  lagged = report._lags(res)
+  assert [r["wheel_lag"] for r in lagged[:1]] == [0.5] and "wheel_lag" not in res.rows[0]
+  assert {r["wheel_lag"] for r in lagged} == {0.5, 0.6}
 
 
 def test_figures_plot_the_data_they_are_given(tmp_path, monkeypatch):

@@ -17,7 +17,7 @@ import jax
 import pimax
 from pimax import config as cfg, results
 from pimax.chain import meta as chain_meta
-from pimax.engine import branch, checkpoint, loop, plan as plan_mod, program, sharding
+from pimax.engine import branch, checkpoint, finals, loop, plan as plan_mod, program, sharding, simulator
 
 
 class ResumeError(ValueError):
@@ -29,28 +29,30 @@ def make_plan(exp: cfg.Experiment) -> plan_mod.Plan:
                             processes=jax.process_count(), cpu_devices=jax.device_count("cpu"))
 
 
-def config_record(plan: plan_mod.Plan, parent: dict | None) -> dict:
-  """config.json: everything a results directory says about how it was made, written once."""
+def config_record(plan: plan_mod.Plan, parent: dict | None, seg: dict) -> dict:
+  """config.json: everything a results directory says about how it was made, written once
+  (``seg``: the first timing segment's static part, for the simulator's one-line description)."""
   import mujoco
   import numpy as np
   import platform
   dev = jax.devices()[0]
+  device = getattr(dev, "device_kind", dev.platform)
+  layout = plan.layout()
+  where = simulator.get(plan.simulator).describe_record(layout, seg, dict(device=device))
   return dict(schema_version=cfg.SCHEMA_VERSION, experiment=plan.exp.to_dict(),
               physics=chain_meta.physics_points(plan.exp), models=chain_meta.model_fingerprints(plan.exp),
-              layout=plan.layout(), cohorts=plan.cohort_records(),
-              simulator=dict(resolved=plan.simulator, why=plan.simulator_why), parent=parent,
+              layout=layout, cohorts=plan.cohort_records(), estimators=dict(recorded_pi=finals.ESTIMATOR),
+              simulator=dict(resolved=plan.simulator, why=plan.simulator_why, where=where), parent=parent,
               software=dict(pimax=pimax.__version__, jax=jax.__version__, mujoco=mujoco.__version__,
-                            numpy=np.__version__, python=platform.python_version(),
-                            device=getattr(dev, "device_kind", dev.platform)))
+                            numpy=np.__version__, python=platform.python_version(), device=device))
 
 
 def _finish(engine: program.Engine, state: program.State, streams: list, out: pathlib.Path, meta: dict,
             clock: "_Phases | None" = None) -> list[dict]:
   """The results of the final state, and the end-of-run figure, from the values in hand."""
   plan = engine.plan
-  glob = engine.to_saveable(state)
-  saved = [jax.tree.map(lambda x: x[:c.size], sv) for c, sv in zip(plan.cohorts, sharding.host(glob))]
-  finals = [sharding.host(f, c.size) for f, c in zip(engine.finals(glob), plan.cohorts)]
+  saved = [jax.tree.map(lambda x: x[:c.size], sv) for c, sv in zip(plan.cohorts, sharding.host(engine.to_saveable(state)))]
+  finals = engine.finals(saved)
   cohorts = results.cohorts_of(plan.exp, meta)
   rows = results.write(out, plan.exp, cohorts, saved, finals, streams, seeded=results.read_seed(out),
                        writer=sharding.is_writer())
@@ -68,17 +70,11 @@ def _finish(engine: program.Engine, state: program.State, streams: list, out: pa
 
 def announce(plan: plan_mod.Plan, threads: int | None) -> str:
   """The run's first line: what runs where, before anything is compiled."""
-  where = (f"MuJoCo C on {threads or default_threads()} CPU threads" if plan.simulator == "mujoco"
-           else f"MJX ({plan.impl}) on {plan.devices} {plan.backend} device(s)")
+  where = simulator.get(plan.simulator).describe(plan, threads)
   runs, cohorts = len(plan.runs), len(plan.cohorts)
   return (f"pimax: {plan.exp.name}: {runs} run{'s' * (runs != 1)} in {cohorts} cohort{'s' * (cohorts != 1)} "
           f"({', '.join(c.label for c in plan.cohorts)}), {plan.exp.steps:,} control steps each; "
           f"physics: {where} ({plan.simulator_why}); learning on {plan.devices} {plan.backend} device(s)")
-
-
-def default_threads() -> int:
-  from pimax.engine import sim_mujoco
-  return sim_mujoco.default_threads()
 
 
 def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: int | None = None, kind: str = "run"):
@@ -98,12 +94,13 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
     state = engine.from_saveable(saved)
   else:
     state, parent = engine.init(), None
-  meta = config_record(plan, parent)
+  seg = segment(plan, kind, threads, clock.phases)
+  meta = config_record(plan, parent, seg)
   if sharding.is_writer():
     results.write_config(out, meta)
     if seeded:
       results.write_seed(out, seeded)
-  return plan, *_loop_and_finish(engine, state, out, 0, quiet, meta, clock, segment(plan, kind, threads, clock.phases))
+  return plan, *_loop_and_finish(engine, state, out, 0, quiet, meta, clock, seg)
 
 
 class _Phases:
@@ -146,14 +143,9 @@ def segment(plan: plan_mod.Plan, kind: str, threads: int | None, phases: dict | 
   from pimax import machine
   dev = jax.devices()[0]
   return dict(kind=kind, simulator=plan.simulator, impl=plan.impl, backend=plan.backend, devices=plan.devices,
-              threads=(threads or default_threads()) if plan.simulator == "mujoco" else None,
+              threads=simulator.get(plan.simulator).threads(threads),
               runs=len(plan.runs), machine=machine.describe(getattr(dev, "device_kind", dev.platform)),
               versions=dict(jax=jax.__version__, mujoco=mujoco.__version__), phases_s=phases or {})
-
-
-def recorded_layout(meta: dict) -> dict:
-  """config.json's layout; a directory written before the simulator was a choice ran MJX."""
-  return {"simulator": "mjx", **meta["layout"]}
 
 
 def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads: int | None = None):
@@ -168,7 +160,7 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
   clock = _Phases()
   plan = make_plan(exp)
   clock.lap("plan_s")
-  then = recorded_layout(meta)
+  then = meta["layout"]
   if plan.simulator != then["simulator"]:
     raise ResumeError(f"refusing to resume {out}: it ran on the {then['simulator']} simulator and would continue on "
                       f"{plan.simulator} here ({plan.simulator_why}); a run continues on the simulator it began on")
@@ -182,8 +174,9 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
                       f"starts it again")
   if have[-1] >= exp.steps and (out / "summary.csv").is_file():
     raise ResumeError(f"{out}: already complete ({exp.steps:,} steps); `pimax report {out}` reports it")
-  if plan.impl == "warp" and plan.backend != "cpu" and sharding.is_writer():
-    print(resume_note(exp), file=sys.stderr)
+  note = simulator.get(plan.simulator).resume_note(plan)
+  if note and sharding.is_writer():
+    print(note, file=sys.stderr)
   if not quiet and sharding.is_writer():
     print(announce(plan, threads), file=sys.stderr, flush=True)
   engine = program.build(plan, threads=threads)
@@ -191,17 +184,6 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
   state = engine.from_saveable(saved)
   return plan, *_loop_and_finish(engine, state, out, step, quiet, meta, clock,
                                  segment(plan, "resume", threads, clock.phases))
-
-
-def resume_note(exp: cfg.Experiment) -> str:
-  """What a resume of an MJX-Warp run on a GPU promises (measured: benchmarks/NOTES.md)."""
-  if exp.warp_deterministic:
-    return ("pimax: note: warp_deterministic = true: this resume continues bit for bit as an uninterrupted "
-            "run would (Warp's run-to-run deterministic atomics, on the same GPU model)")
-  return ("pimax: note: warp_deterministic = false (the default): on a GPU MJX-Warp's atomics make runs of "
-          "several robots differ bit for bit from the first steps, so this resume continues the same experiment "
-          "(same config, seeds, state) but not bit for bit as an uninterrupted run would; set "
-          "warp_deterministic = true for bitwise reruns and resumes (about 9x slower per step)")
 
 
 def analysis_experiment(d: pathlib.Path, steps: int) -> cfg.Experiment:

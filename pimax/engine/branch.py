@@ -20,7 +20,7 @@ import numpy as np
 
 from pimax import config as cfg, maps, results, rule
 from pimax.chain import meta as chain_meta, model as chain_model
-from pimax.engine import checkpoint, plan as plan_mod, program, sharding
+from pimax.engine import checkpoint, plan as plan_mod, program, sharding, simulator
 
 
 def _point_index(exp: cfg.Experiment, run: plan_mod.RunSpec) -> int:
@@ -35,6 +35,7 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
   parent = results.load(pdir, arrays=False)
   pexp = parent.exp
   pstep, psaved = checkpoint.restore_host(pdir, pstep)
+  theirs_sim = simulator.get(parent.simulator)  # a parent may have run on the other simulator
   swept = list(pexp.sweep_axes())
   key_of = lambda run, control, bins: (run.robots, control, bins, run.seed, tuple(run.values()[k] for k in swept))
   by_key = {}
@@ -87,8 +88,8 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
           raise cfg.ConfigError(f"--from {pdir}: the parent's physics state of robots={run.robots} does not fit this "
                                 f"chain model (state layout {theirs} != {mine}, e.g. another root or MuJoCo); "
                                 f"use --fresh-physics to copy only the learners")
-        values = physics_values(psv["physics"])
-        sv["physics"][j] = as_physics(values, sv["physics"].dtype)
+        values = theirs_sim.physics_values(psv["physics"])
+        sv["physics"][j] = engine.sim.as_physics(values)
         if up:
           s = _states_from_physics(run, values)
       if not (up and exp.init.fresh_physics):
@@ -98,19 +99,6 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
       seeded[c.index] = dict(alpha=sv["learner"]["alpha"][:c.size], intrinsic_pi=np.asarray(pi)[:c.size])
   return (program.put_saveable(engine, init), dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics),
           seeded)
-
-
-def physics_values(saved: np.ndarray) -> np.ndarray:
-  """A run's saved physics as float64 integration-state values, whichever simulator saved it
-  (MJX: float32 values; MuJoCo C: the float64 values as pairs of uint32 words)."""
-  saved = np.ascontiguousarray(saved)
-  return saved.view(np.float64) if saved.dtype == np.uint32 else saved.astype(np.float64)
-
-
-def as_physics(values: np.ndarray, dtype) -> np.ndarray:
-  """float64 integration-state values as a simulator saves them (the inverse of `physics_values`)."""
-  values = np.ascontiguousarray(values, np.float64)
-  return values.view(np.uint32) if np.dtype(dtype) == np.uint32 else values.astype(dtype)
 
 
 def _describe(run: plan_mod.RunSpec, swept: list) -> str:

@@ -1,11 +1,12 @@
 """The one program factory: advance some groups of runs by a chunk of control steps.
 
 `build(plan)` does all static work once — the mesh, every group's world on the plan's
-simulator (`sim_mujoco`: MuJoCo C on CPU threads; `sim_mjx`: MJX on the JAX devices), every
+simulator (`engine.simulator`: one `Simulator` per backend), every
 program's flat layout of runs and per-run values — and returns a frozen `Engine` whose jitted
 functions are pure functions of arrays: `init` (fresh state), `programs[p]` (program p of
 `plan.programs` one chunk further), `to_saveable` / `from_saveable` (the checkpoint's plain
-arrays, one dict per cohort) and `finals` (recorded-data PI and its null at the end).
+arrays, one dict per cohort) and `finals` (recorded-data PI and its null at the end, on the
+host: `engine.finals`).
 
 A chunk is `lax.scan` over log intervals of `lax.scan` over control steps; one control step
 is `runs.act` for every run of the program at once; one physics step of every group's worlds
@@ -16,7 +17,6 @@ runs (`shard_map`, no communication).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from typing import Any, Callable
 
@@ -26,11 +26,8 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from pimax import prng, rule
-from pimax.engine import metrics, runs, sharding
+from pimax.engine import finals as finals_mod, metrics, runs, sharding, simulator
 from pimax.engine.plan import Plan
-
-NULL_SALT = 0x5EED  # folds a run's seed into the key of its recorded-PI null shifts
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +54,7 @@ class Wiring:
 @dataclasses.dataclass(frozen=True)
 class Engine:
   plan: Plan
+  sim: simulator.Simulator
   mesh: Any
   worlds: tuple  # per group: the simulator's World
   flats: tuple  # per program: runs.Flat
@@ -66,7 +64,7 @@ class Engine:
   programs: tuple  # per program: (models, params, physics, runs) -> (physics, runs, streams)
   to_saveable: Callable  # State -> per cohort a dict of plain arrays
   from_saveable: Callable  # per cohort dicts -> State
-  finals: Callable  # per cohort saveable -> per cohort (recorded PI plug-in, Miller–Madow, and their nulls)
+  finals: Callable  # per cohort host saveable (real runs) -> per cohort finals.Finals (on the host, float64)
 
   def models(self, groups) -> tuple:
     return tuple(self.worlds[g].model for g in groups)
@@ -85,28 +83,13 @@ class Engine:
     return State(tuple(physics), tuple(rs)), streams
 
 
-def simulator(plan: Plan):
-  """The simulator module of a plan: the one place where the choice is read."""
-  if plan.simulator == "mujoco":
-    from pimax.engine import sim_mujoco
-    return sim_mujoco
-  from pimax.engine import sim_mjx
-  return sim_mjx
-
-
-def _precision(plan: Plan):
-  # MJX's jax implementation on a GPU would use TF32 matrix products by default, which
-  # strays from MuJoCo C from the first step; full float32 products keep it with C.
-  return jax.default_matmul_precision("highest") if plan.impl == "jax" else contextlib.nullcontext()
-
-
 def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
   """The engine of a plan. ``threads``: MuJoCo C threads per device (default: every core the
   process may use, shared by the devices of this process); not part of the layout."""
-  mesh = mesh or sharding.make_mesh(plan.backend if plan.simulator == "mujoco" else None)
+  sim = simulator.get(plan.simulator)
+  mesh = mesh or sharding.make_mesh(sim.mesh_backend(plan))
   if mesh.size != plan.devices:
     raise ValueError(f"the plan is for {plan.devices} devices, the mesh has {mesh.size}")
-  sim = simulator(plan)
   worlds = tuple(sim.build(plan, g, mesh, threads) for g in plan.groups)
   shard = sharding.runs_sharding(mesh)
   flats = tuple(runs.layout(plan, _cohorts(plan, groups)) for groups in plan.programs)
@@ -120,7 +103,7 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
   every = tuple(range(len(plan.groups)))
 
   def init_local(models, params):
-    with _precision(plan):
+    with sim.precision(plan):
       return _init(plan, sim, worlds, flats, wirings, models, params)
 
   # Every state array is sharded along the runs, whichever function made it: one executable per
@@ -134,14 +117,15 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
                              (specs(every), P("runs"))))
   from_saveable = jax.jit(smap(lambda models, sv: _from_saveable(plan, sim, worlds, flats, models, sv),
                                (specs(every), P("runs"))), out_shardings=shard)
-  finals = jax.jit(smap(lambda seeds, sv: _finals(plan, seeds, sv), (P("runs"), P("runs"))))
+  m = plan.exp.metrics
   models = tuple(w.model for w in worlds)
-  return Engine(plan=plan, mesh=mesh, worlds=worlds, flats=flats, params=params, seeds=seeds,
+  return Engine(plan=plan, sim=sim, mesh=mesh, worlds=worlds, flats=flats, params=params, seeds=seeds,
                 init=lambda: init(models, params),
                 programs=programs,
                 to_saveable=lambda st: to_saveable(models, st),
                 from_saveable=lambda sv: from_saveable(models, tuple(sv)),
-                finals=lambda sv: finals(seeds, tuple({"record": d["record"]} for d in sv)))
+                finals=lambda saved: [finals_mod.of_cohort(sv["record"], [r.seed for r in c.runs], m.record_bins,
+                                                           m.null_shifts) for c, sv in zip(plan.cohorts, saved)])
 
 
 def _cohorts(plan: Plan, groups) -> list[int]:
@@ -214,16 +198,15 @@ def _make_chunk(plan: Plan, sim, worlds, flat: runs.Flat, wiring: Wiring):
     cmd, carry = runs.act(flat, st)
     world_failed = jnp.zeros((wiring.worlds,), bool).at[wiring.run_world].max(st.failed_at >= 0)
     split = lambda x: [x[lo:lo + w.local_batch] for lo, w in zip(wiring.world_lo, mine)]
-    new, sens, pos, bad = sim.advance(mine, models, datas, tuple(cmd[c] for c in wiring.commands),
-                                      tuple(split(world_failed)))
-    sensors = jnp.concatenate([s.reshape(-1) for s in sens])[wiring.sensors]
-    positions = jnp.concatenate([q.reshape(-1, 2) for q in pos])[wiring.positions]
-    bad_run = jnp.concatenate(bad)[wiring.run_world]
+    out = sim.advance(mine, models, datas, tuple(cmd[c] for c in wiring.commands), tuple(split(world_failed)))
+    sensors = jnp.concatenate([o.sensors.reshape(-1) for o in out])[wiring.sensors]
+    positions = jnp.concatenate([o.positions.reshape(-1, 2) for o in out])[wiring.positions]
+    bad_run = jnp.concatenate([o.bad for o in out])[wiring.run_world]
     st, (noisy, actions), failed = runs.learn(flat, exp, params, st, sensors, positions[flat.run_centre], bad_run,
                                               carry)
     # A world that went bad stays at its last good state, with every run in it.
     frozen = jnp.zeros((wiring.worlds,), bool).at[wiring.run_world].max(failed)
-    datas = tuple(sim.freeze(w, f, n, o) for w, f, n, o in zip(mine, split(frozen), new, datas))
+    datas = tuple(sim.freeze(w, f, o.data, d) for w, f, o, d in zip(mine, split(frozen), out, datas))
     return datas, st, (noisy, actions, positions)
 
   def interval(models, params, datas, st):
@@ -234,7 +217,7 @@ def _make_chunk(plan: Plan, sim, worlds, flat: runs.Flat, wiring: Wiring):
     return (datas, runs.log(flat, exp, st)), ys
 
   def local(models, params, datas, st):
-    with _precision(plan):
+    with sim.precision(plan):
       (datas, st), ys = jax.lax.scan(lambda c, _: interval(models, params, *c), (datas, st), None,
                                      length=per_interval)
     if not m.streams:
@@ -278,34 +261,6 @@ def _from_saveable(plan, sim, worlds, flats, models, saved) -> State:
       dicts.append(d)
     states.append(runs.from_cohorts(flat, dicts))
   return State(tuple(physics), tuple(states))
-
-
-def _finals(plan, seeds, saved) -> tuple:
-  """Per cohort the recorded-data PI, plug-in and Miller–Madow (runs, robots), and their nulls
-  (runs, robots, null_shifts): one run at a time (lax.map), to bound memory."""
-  m = plan.exp.metrics
-  out = []
-  for seed, sv in zip(seeds, saved):
-    record = sv["record"]
-    n = record.shape[1] - 1
-
-    def one(args):
-      record, seed = args
-      plug, mm = metrics.recorded_pi(record, m.record_bins)
-      if m.null_shifts == 0:
-        none = jnp.zeros(plug.shape + (0,), plug.dtype)
-        return plug, mm, none, none
-      shifts = metrics.null_shifts(jax.random.fold_in(prng.key(seed), NULL_SALT), m.null_shifts, n)
-      return (plug, mm) + metrics.recorded_pi_null(record, m.record_bins, shifts)
-
-    out.append(jax.lax.map(one, (record, seed)))
-  return tuple(out)
-
-
-def host_saveable(engine: Engine, state: State) -> list[dict]:
-  """`to_saveable` as NumPy, the real runs of each cohort only."""
-  saved = sharding.host(engine.to_saveable(state))
-  return [jax.tree.map(lambda x: x[:c.size], sv) for c, sv in zip(engine.plan.cohorts, saved)]
 
 
 def abstract_saveable(engine: Engine) -> tuple:

@@ -255,16 +255,6 @@ def act(flat: Flat, st: RunState):
   return jnp.concatenate(commands)[flat.command_order], (tuple(actions), key, k_noise)
 
 
-def world_bad(data):
-  """A NaN or a blow-up anywhere in one MJX world (or MJX-Warp out of contact slots)."""
-  from pimax.chain import step as chain_step
-  return ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) &
-           jnp.all(jnp.abs(data.qvel) < BLOWUP_QVEL)) | chain_step.overflowed(data)
-
-
-BLOWUP_QVEL = 1e4  # |qvel| beyond this (rad/s, m/s) is a physics blow-up
-
-
 def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sensors, centre, bad, carry):
   """Everything after the physics: failure, learning, metrics. ``sensors`` (W,) are the wheel
   sensors, ``centre`` (N, 2) each run's centre robot's planar position, ``bad`` (N,) whether

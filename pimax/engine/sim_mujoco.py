@@ -1,9 +1,7 @@
 """MuJoCo's C engine as the simulator: each group's worlds are the simulations of one
 `mujoco.batch.Batch` per device, stepped on the host's CPU threads.
 
-The same interface as `sim_mjx`: `build(plan, group, mesh, threads)` -> `World`; per device,
-inside the program: `init_data`, `first_sensors`, `advance`, `freeze`, `chain_states` /
-`from_chain_states`.
+``SIMULATOR`` satisfies `engine.simulator.Simulator`.
 
 A group's physics state is its worlds' integration-state rows (`mjSTATE_INTEGRATION`: time,
 qpos, qvel, the solver's warm start, ctrl, applied forces; float64), carried through the
@@ -18,12 +16,13 @@ rows, so a resume continues bit for bit, on any thread count.
 Failure: MuJoCo resets a simulation whose state went bad (a NaN, a huge acceleration) to the
 model's defaults, saying so only in `Batch.warning`; with `mjDSBL_AUTORESET` the bad state
 stays, and a world is bad after a step when its state holds a NaN or a |qvel| above
-`runs.BLOWUP_QVEL`, when it raised a MuJoCo warning, or when MuJoCo raised an error in it. The
+`simulator.BLOWUP_QVEL`, when it raised a MuJoCo warning, or when MuJoCo raised an error in it. The
 program then freezes it at its last good rows, as it does an MJX world.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from typing import Any
 
@@ -35,10 +34,11 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from jax.experimental.buffer_callback import buffer_callback
 from mujoco import batch as mj_batch
 
+from pimax import machine
 from pimax.chain import model as chain_model, state as chain_state
-from pimax.chain.params import centre_index
-from pimax.engine import runs, sharding
+from pimax.engine import sharding, simulator
 from pimax.engine.plan import GroupSpec, Plan
+from pimax.engine.simulator import BLOWUP_QVEL, StepOut
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,27 +66,11 @@ class Host:
 
 
 @dataclasses.dataclass(frozen=True)
-class World:
-  spec: GroupSpec
-  mj_model: Any  # mujoco.MjModel of the world (its first physics point)
-  model: Any  # dict(rows0 (W, 2 nstate) uint32, sensors0 (W, 2 R) float32): global arrays of the fresh worlds
-  model_specs: Any  # P("runs") per entry of model
-  wheel_cols: tuple  # per slot, the slice of the world's sensor vector that is its chain's
-  centre_rows: tuple  # per slot, the index of its chain's centre robot among the world's robots
-  robot_rows: tuple  # per slot, the slice of the world's robots that is its chain
-  state_maps: tuple  # per slot, world integration state -> chain state indices (np.int64)
-  state_sizes: tuple  # (world, per slot chain) integration state sizes
-  local_batch: int  # worlds per device
-  host: Host
+class World(simulator.World):
+  host: Host  # model: dict(rows0 (W, 2 nstate) uint32, sensors0 (W, 2 R) float32), the fresh worlds
 
 
 SIMS_PER_THREAD = 4  # a Batch gets at most one thread per this many simulations
-
-
-def default_threads() -> int:
-  """Every core this process may run on."""
-  from pimax import machine
-  return machine.usable_cores()
 
 
 def c_model(chains, params) -> mujoco.MjModel:
@@ -97,17 +81,13 @@ def c_model(chains, params) -> mujoco.MjModel:
   return m
 
 
-def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> World:
+def _build(plan: Plan, group: GroupSpec, mesh, threads: int | None) -> World:
   chains = group.chains
-  cohort = plan.cohorts[group.slots[0][0]]
-  if group.swept:
-    points, point_of = cohort.points, np.asarray(cohort.point_of)
-  else:
-    points, point_of = (group.params,), np.zeros(group.batch, np.int64)
+  points, point_of = simulator.points_of(plan, group)
   models = [c_model(chains, p) for p in points]
   local = group.batch // plan.devices
   positions = [i for i, d in enumerate(mesh.devices.flat) if d.process_index == jax.process_index()]
-  per_device = max(1, (threads or default_threads()) // len(positions))
+  per_device = max(1, (threads or machine.usable_cores()) // len(positions))
   # A thread per few simulations at most: on a small batch the threads' hand-over costs more
   # than they save (the numbers do not depend on it).
   per_batch = min(per_device, max(1, local // SIMS_PER_THREAD))
@@ -126,21 +106,14 @@ def build(plan: Plan, group: GroupSpec, mesh, threads: int | None = None) -> Wor
   idx = chain_state.chain_indices(models[0], chains)
   host = Host(views=views, wheel_dofs=np.asarray([a for i in idx for a in i.wheel_qvel]),
               bodies=np.asarray([b for i in idx for b in i.robot_body]), substeps=group.params.substeps)
-  wheel_cols, centre_rows, robot_rows, maps = [], [], [], []
-  w0 = r0 = 0
-  for k, n in enumerate(chains):
-    wheel_cols.append((w0, w0 + 2 * n))
-    robot_rows.append((r0, r0 + n))
-    centre_rows.append(r0 + centre_index(n))
-    w0, r0 = w0 + 2 * n, r0 + n
-    maps.append(chain_state.state_map(models[0], chains, k, group.params))
+  wheel_cols, robot_rows, maps = simulator.slot_layout(
+      chains, lambda k: chain_state.state_map(models[0], chains, k, group.params))
   shard = NamedSharding(mesh, P("runs"))
   sensors0 = np.zeros((group.batch, 2 * group.n_robots), np.float32)  # a fresh world is at rest
   model = dict(rows0=sharding.put_global(rows0.view(np.uint32), shard), sensors0=sharding.put_global(sensors0, shard))
   return World(spec=group, mj_model=models[0], model=model, model_specs=dict(rows0=P("runs"), sensors0=P("runs")),
-               wheel_cols=tuple(wheel_cols), centre_rows=tuple(centre_rows), robot_rows=tuple(robot_rows),
-               state_maps=tuple(maps), state_sizes=(chain_state.state_size(models[0]),) + tuple(len(m) for m in maps),
-               local_batch=local, host=host)
+               wheel_cols=wheel_cols, robot_rows=robot_rows, state_maps=maps,
+               state_size=chain_state.state_size(models[0]), local_batch=local, host=host)
 
 
 # --------------------------------------------------------------------- on the host
@@ -166,11 +139,11 @@ def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, o
     except mj_batch.SimulationError as e:  # those simulations kept their state; the others ran
       failed = np.asarray(e.ids)
   warned = failed is not None or counts.sum() != before
-  if not warned and np.isfinite(v.state.sum()) and np.abs(v.qvel).max(initial=0.0) < runs.BLOWUP_QVEL:
+  if not warned and np.isfinite(v.state.sum()) and np.abs(v.qvel).max(initial=0.0) < BLOWUP_QVEL:
     out_bad[...] = False
   else:
     went_bad = ((counts.sum(axis=1) > v.warned) | ~np.isfinite(v.state).all(axis=1)
-                | (np.abs(v.qvel) >= runs.BLOWUP_QVEL).any(axis=1))
+                | (np.abs(v.qvel) >= BLOWUP_QVEL).any(axis=1))
     if failed is not None:
       went_bad[failed] = True
     out_bad[...] = went_bad & ~frozen
@@ -181,10 +154,9 @@ def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, o
   out_positions[...] = v.xpos[:, host.bodies, :2]
 
 
-def advance(worlds, models, datas, commands, frozen):
+def _advance(worlds, models, datas, commands, frozen) -> tuple[StepOut, ...]:
   """Each group's worlds one control step further in MuJoCo C, in one callback for all
-  groups: (rows, sensors (W, 2R), positions (W, R, 2), bad (W,)) per group. Frozen worlds
-  are not stepped.
+  groups. Frozen worlds are not stepped.
 
   `buffer_callback` hands the callback XLA's own CPU buffers (no copies: a pure_callback's
   conversions cost ~0.2 ms a control step here); the rows are updated in place.
@@ -205,23 +177,23 @@ def advance(worlds, models, datas, commands, frozen):
   # Input 1 + 3k (group k's rows) is output 4k (its new rows): stepped in place.
   alias = {1 + 3 * k: 4 * k for k in range(len(worlds))}
   out = buffer_callback(host_step, tuple(shapes), input_output_aliases=alias)(jax.lax.axis_index("runs"), *args)
-  return tuple(tuple(o[i] for o in out) for i in range(4))
+  return tuple(StepOut(*o) for o in out)
 
 
 # --------------------------------------------------------------------- local (per device)
 
 
-def init_data(world: World, model):
+def _init_data(world: World, model):
   """Fresh worlds for this device: (local_batch, 2 nstate) uint32 rows, as `Batch.reset` made them."""
   return model["rows0"]
 
 
-def first_sensors(world: World, model, data):
+def _first_sensors(world: World, model, data):
   """(W, 2 R) wheel velocities over v_max of the fresh worlds (at rest)."""
   return model["sensors0"]
 
 
-def freeze(world: World, failed, new, old):
+def _freeze(world: World, failed, new, old):
   """``old`` rows where ``failed`` (W,), else ``new``."""
   return jnp.where(failed[:, None], old, new)
 
@@ -231,14 +203,69 @@ def _words(m: np.ndarray) -> np.ndarray:
   return np.stack([2 * m, 2 * m + 1], axis=-1).reshape(-1)
 
 
-def chain_states(world: World, model, data) -> list:
+def _chain_states(world: World, model, data) -> list:
   """Per slot, (W, 2 n_k) uint32: the integration state of each world's chain in that slot."""
   return [data[:, _words(m)] for m in world.state_maps]
 
 
-def from_chain_states(world: World, model, states: list):
+def _from_chain_states(world: World, model, states: list):
   """Rows (W, 2 nstate) from per-slot chain states; the inverse of `chain_states`."""
-  full = jnp.zeros((states[0].shape[0], 2 * world.state_sizes[0]), jnp.uint32)
+  full = jnp.zeros((states[0].shape[0], 2 * world.state_size), jnp.uint32)
   for m, s in zip(world.state_maps, states):
     full = full.at[:, _words(m)].set(s)
   return full
+
+
+# --------------------------------------------------------------------- the simulator
+
+
+def _physics_values(saved: np.ndarray) -> np.ndarray:
+  """Saved chain states (uint32 word pairs) as their float64 values."""
+  return np.ascontiguousarray(saved).view(np.float64)
+
+
+def _as_physics(values: np.ndarray) -> np.ndarray:
+  """float64 chain-state values as this simulator saves them (pairs of uint32 words)."""
+  return np.ascontiguousarray(values, np.float64).view(np.uint32)
+
+
+def _describe_record(layout: dict, segment: dict, software: dict) -> str:
+  cpu = segment.get("machine", {}).get("cpu", {})
+  return (f"physics on MuJoCo C ({segment.get('threads', '?')} threads of a {cpu.get('model', 'CPU')}), "
+          f"learning on {layout['device_count']} {layout['backend']} device(s)")
+
+
+@dataclasses.dataclass(frozen=True)
+class MujocoC:
+  """MuJoCo's C engine on the host's CPU threads (module docstring)."""
+
+  name: str = "mujoco"
+
+  build = staticmethod(_build)
+  init_data = staticmethod(_init_data)
+  first_sensors = staticmethod(_first_sensors)
+  advance = staticmethod(_advance)
+  freeze = staticmethod(_freeze)
+  chain_states = staticmethod(_chain_states)
+  from_chain_states = staticmethod(_from_chain_states)
+  physics_values = staticmethod(_physics_values)
+  as_physics = staticmethod(_as_physics)
+  describe_record = staticmethod(_describe_record)
+
+  def mesh_backend(self, plan: Plan) -> str | None:
+    return plan.backend  # the learning runs on the CPU devices beside the C threads
+
+  def precision(self, plan: Plan):
+    return contextlib.nullcontext()  # the physics is C's float64; the learning has no matrix products
+
+  def threads(self, threads: int | None) -> int:
+    return threads or machine.usable_cores()
+
+  def describe(self, plan: Plan, threads: int | None) -> str:
+    return f"MuJoCo C on {self.threads(threads)} CPU threads"
+
+  def resume_note(self, plan: Plan) -> None:
+    return None  # a resume is bitwise on any thread count
+
+
+SIMULATOR = MujocoC()

@@ -95,7 +95,7 @@ def findings(res: results.Results, incremental: results.Results | None = None) -
   keys = sorted({(p.spec.bins, p.values) for p in pts}, key=_by_value)
   for b, values in keys:
     here = [p for p in pts if p.spec.bins == b and p.values == values]
-    sfx = (f" (bins {b})" if len(res.exp.bins) > 1 else "") + (f" ({_values_text(values)})" if values else "")
+    sfx = (f" (bins {b})" if len(res.bins) > 1 else "") + (f" ({_values_text(values)})" if values else "")
     find = lambda robots, control: next((p for p in here if (p.spec.robots, p.spec.control) == (robots, control)),
                                         None)
     if learned:
@@ -119,8 +119,8 @@ def findings(res: results.Results, incremental: results.Results | None = None) -
             "(p: one-sided t test of mean > 0.9)", lo >= 0.9, statistic=float(np.nanmean(frac)), p_value=p,
             ci=[lo, hi], summary=f"{np.nanmean(frac):.1%} of the bound, 95 % CI [{lo:.1%}, {hi:.1%}]"))
     # 3. Split beats combined; longer split chains explore better than a single robot.
-    pairs = [((r, "split"), (r, "combined")) for r in res.exp.robots]
-    pairs += [((r, "split"), (1, "split")) for r in res.exp.robots if r > 1]
+    pairs = [((r, "split"), (r, "combined")) for r in res.robots]
+    pairs += [((r, "split"), (1, "split")) for r in res.robots if r > 1]
     for (ra, ca), (rb, cb) in pairs:
       a, bb = find(ra, ca), find(rb, cb)
       if a is None or bb is None:
@@ -217,25 +217,30 @@ def table(res: results.Results) -> str:
   return "\n".join(lines)
 
 
-def _lags(res: results.Results) -> None:
-  """Adds each row's wheel lag (from config.json's physics points) as a 'wheel_lag' column."""
+def _lags(res: results.Results) -> list[dict]:
+  """Each row with its wheel lag (from config.json's physics points) as a 'wheel_lag' column: new rows."""
   axes = res.exp.physics_axes()
+  out = []
   for r in res.rows:  # by value: directories from before the points' order was fixed list them in the file's order
     want = {k: float(r[f"physics.{k}"]) for k in axes}
     p = next(p for p in res.meta["physics"] if all(np.isclose(float(p[k]), v) for k, v in want.items()))
-    r["wheel_lag"] = p["wheel_lag"]
+    out.append(dict(r, wheel_lag=p["wheel_lag"]))
+  return out
 
 
-def _where(res: results.Results) -> str:
-  """Which simulator stepped the runs, on what (from config.json and timing.json)."""
-  layout = res.layout
-  if res.simulator == "mujoco":
-    seg = (res.timing or {}).get("segments", [{}])[0]
-    cpu = seg.get("machine", {}).get("cpu", {})
-    return (f"physics on MuJoCo C ({seg.get('threads', '?')} threads of a {cpu.get('model', 'CPU')}), "
-            f"learning on {layout['device_count']} {layout['backend']} device(s)")
-  return (f"physics on MJX ({layout['impl']}), {layout['backend']} × {layout['device_count']} "
-          f"({res.meta['software']['device']})")
+ESTIMATORS = {"float32-sorted": "float32, summed over the sorted codes (an earlier pimax)",
+              "float64-counts": "float64, from the histogram's counts"}
+
+
+def estimators_note(parts) -> str:
+  """Which recorded-PI estimator computed the values (config.json's ``estimators``); for a join
+  whose parts used different ones, which part used which."""
+  used = {str(p.dir): p.meta["estimators"]["recorded_pi"] for p in parts}
+  kinds = sorted(set(used.values()))
+  if len(kinds) == 1:
+    return f"Its end-of-run value is computed in {ESTIMATORS.get(kinds[0], kinds[0])}."
+  return ("The parts computed it differently (the two agree to within ~1e-6 bits on a 5·10^5-step record): "
+          + "; ".join(f"{d}: {ESTIMATORS.get(k, k)}" for d, k in used.items()) + ".")
 
 
 def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: pathlib.Path | None = None,
@@ -269,17 +274,17 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
     fig("transients.png", figures.transients, figs / "transients.png", analysis)
   rows = [dict(r) for r in res.rows]
   swept = list(res.swept)
-  if len(res.exp.bins) > 1:
+  if len(res.bins) > 1:
     fig("sweep_bins.png", figures.sweep, figs / "sweep_bins.png", rows, "bins", "bins per sensor and action", True,
         swept)
-  if len(res.exp.robots) > 2:
+  if len(res.robots) > 2:
     fig("sweep_chain_length.png", figures.sweep, figs / "sweep_chain_length.png", rows, "robots",
         "robots in the chain", False, swept)
   for key in swept:
     fig(f"sweep_{key}.png", figures.sweep, figs / f"sweep_{key}.png", rows, key, key, False, swept)
   if res.exp.physics_axes():
-    _lags(res)  # the lag is a function of all physics axes together: one line over all of them
-    fig("sweep_wheel_lag.png", figures.sweep, figs / "sweep_wheel_lag.png", list(res.rows), "wheel_lag",
+    # the lag is a function of all physics axes together: one line over all of them
+    fig("sweep_wheel_lag.png", figures.sweep, figs / "sweep_wheel_lag.png", _lags(res), "wheel_lag",
         "wheel lag: fraction of a command step\ncovered in one control period", False,
         [k for k in swept if not k.startswith("physics.")])
   if len(res.exp.seed_list) >= 64:
@@ -291,7 +296,7 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   (res.dir / "findings.json").write_text(json.dumps(found, indent=2))
   steps, dt = res.exp.steps, res.control_dt
   layout = res.layout
-  where = _where(res) if not joined else "; ".join(f"{', '.join(c.label for c in p.cohorts)} from {p.dir}: {_where(p)}"
+  where = res.where if not joined else "; ".join(f"{', '.join(c.label for c in p.cohorts)} from {p.dir}: {p.where}"
                                                     for p in parts)
   md = [f"# {res.exp.name}: report", "",
         f"{len(res.rows)} runs, {steps:,} control steps each ({steps * dt / 3600:.2f} simulated hours at "
@@ -300,7 +305,8 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
         "## Final values (mean ± sd over seeds; CI: 95 % bootstrap of the mean)", "", table(res), "",
         "Recorded PI: plug-in and Miller–Madow I(X_t; X_t+1) per robot over the last "
         f"{min(res.exp.metrics.record_window, steps):,} steps; each beside its null: the same estimator with the "
-        f"pairing broken ({res.exp.metrics.null_shifts} circular shifts), i.e. that estimator's bias.", "",
+        f"pairing broken ({res.exp.metrics.null_shifts} circular shifts), i.e. that estimator's bias. "
+        + estimators_note(parts), "",
         "## Findings", "", "| finding | test | held | result | p |", "|---|---|---|---|---|"]
   for f in found:
     md.append(f"| {f['finding']} | {f['test']} | {'**held**' if f['held'] else 'not held'} | {f['summary']} | "

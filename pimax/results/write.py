@@ -1,0 +1,108 @@
+"""summary.csv and cohort_<i>.npz: the one writer of a run's results."""
+
+from __future__ import annotations
+
+import csv
+import os
+import pathlib
+
+import numpy as np
+
+from pimax import config as cfg
+
+SUMMARY = ("run", "cohort", "label", "robots", "control", "bins", "seed")
+METRICS = ("status", "failed_at", "intrinsic_pi_final", "intrinsic_pi_bound", "recorded_pi", "recorded_pi_mm",
+           "recorded_pi_null", "recorded_pi_null_sd", "recorded_pi_mm_null", "recorded_pi_mm_null_sd",
+           "coverage_entropy_final", "windowed_coverage_mean")
+
+
+
+def _row_values(exp: cfg.Experiment, run: cfg.Run) -> dict:
+  out = {f"physics.{k}": v for k, v in run.physics}
+  swept = exp.learning_axes()
+  out.update({k: v for k, v in run.values().items() if k in swept})
+  return out
+
+
+def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], finals: list, streams: list,
+          seeded: dict | None = None, writer: bool = True) -> list[dict]:
+  """summary.csv and cohort_<i>.npz from the final state: per cohort (`CohortInfo`), host
+  arrays of its real runs (`saved`: the engine's saveable dicts; `finals`: recorded PI
+  plug-in, Miller–Madow and their nulls, each cohort's `engine.finals.Finals` or the like; `streams`: the analysis streams or None); ``seeded``: per
+  cohort index the seeded policies of a combined-from-split branch (`write_seed`'s dict). Each
+  estimator's null is its own: recorded_pi_null (plug-in) beside recorded_pi, and
+  recorded_pi_mm_null (Miller–Madow) beside recorded_pi_mm.
+  Returns the summary rows; ``writer`` false (a process other than the first) writes nothing.
+
+  npz keys (r runs of the cohort, C controllers, L = steps/log_every):
+    run_index (r,), seed (r,), log_step (L,), intrinsic_pi (r, L, C), coverage_entropy (r, L),
+    windowed_coverage (r, steps/coverage_window), traj_head (r, n, 2), traj_tail (r, n, 2)
+    [centre robot, NaN where not reached], recorded_pi, recorded_pi_mm (r, robots),
+    recorded_pi_null, recorded_pi_mm_null (r, robots, null_shifts), coverage_counts (r, G*G), alpha (r, C, S, A),
+    p (r, C, S), delta (r, C, S, A, S), n (r, C), n_sa (r, C, S, A), failed_at (r,);
+    with metrics.streams: sensors (r, steps, 2 robots), actions (r, steps, C) and
+    positions (r, steps, robots, 2) [every robot, metres].
+  """
+  out = pathlib.Path(out)
+  seeded = seeded or {}
+  rows = []
+  for c, a, fin, ys in zip(cohorts, saved, finals, streams):
+    i = c.index
+    plug, mm, null, mm_null = (np.array(x, dtype=np.float64) for x in (fin.plug, fin.mm, fin.null, fin.mm_null))
+    failed = a["failed_at"] >= 0
+    for x in (plug, mm, null, mm_null):
+      x[failed] = np.nan
+    arrays = dict(
+        run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
+        log_step=np.arange(1, a["pi_log"].shape[1] + 1) * exp.metrics.log_every,
+        intrinsic_pi=a["pi_log"], coverage_entropy=a["cov_log"], windowed_coverage=a["win_log"],
+        traj_head=a["traj_head"], traj_tail=a["traj_tail"], recorded_pi=plug, recorded_pi_mm=mm,
+        recorded_pi_null=null, recorded_pi_mm_null=mm_null,
+        coverage_counts=a["cov_counts"], failed_at=a["failed_at"], **a["learner"])
+    if ys is not None:
+      arrays.update(sensors=ys[0], actions=ys[1], positions=ys[2])
+    if writer:
+      _atomic(out / f"cohort_{i}.npz", lambda path, arrays=arrays: _savez(path, arrays))
+    for j, run in enumerate(c.runs):
+      pi, win = a["pi_log"][j], a["win_log"][j]
+      # (shifts,): the mean over robots of each shift's null
+      nulls, mm_nulls = (x[j].astype(np.float64).mean(0) if x.shape[-1] else np.full(1, np.nan) for x in (null, mm_null))
+      row = dict(run=run.index, cohort=i, label=c.label, robots=run.robots, control=run.control, bins=run.bins,
+                 seed=run.seed, **_row_values(exp, run),
+                 status="failed" if failed[j] else "ok", failed_at=int(a["failed_at"][j]) if failed[j] else "",
+                 intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed[j] else float("nan"),
+                 intrinsic_pi_bound=c.bound,
+                 recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
+                 recorded_pi_null=float(np.mean(nulls)),
+                 recorded_pi_null_sd=float(np.std(nulls, ddof=1)) if len(nulls) > 1 else float("nan"),
+                 recorded_pi_mm_null=float(np.mean(mm_nulls)),
+                 recorded_pi_mm_null_sd=float(np.std(mm_nulls, ddof=1)) if len(mm_nulls) > 1 else float("nan"),
+                 coverage_entropy_final=float(a["cov_log"][j][-1]),
+                 windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"))
+      if i in seeded:  # combined-from-split: how far the policy moved, PI before
+        row["l2_from_seed"] = float(np.mean(np.linalg.norm(
+            (a["learner"]["alpha"][j] - seeded[i]["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
+        row["intrinsic_pi_seed"] = float(np.mean(seeded[i]["intrinsic_pi"][j]))
+      rows.append(row)
+  if writer:
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+
+    def summary(path):
+      with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(sorted(rows, key=lambda r: r["run"]))
+    _atomic(out / "summary.csv", summary)  # last: a directory with summary.csv is complete
+  return rows
+
+
+def _savez(path: pathlib.Path, arrays: dict) -> None:
+  with open(path, "wb") as f:  # a file object: numpy appends no ".npz" to the name
+    np.savez_compressed(f, **arrays)
+
+
+def _atomic(path: pathlib.Path, write) -> None:
+  """``write(tmp)`` then rename onto ``path``: a file is whole or absent, never half written."""
+  tmp = path.with_name(f".{path.name}.part")
+  write(tmp)
+  os.replace(tmp, path)
