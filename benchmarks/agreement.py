@@ -9,8 +9,8 @@ largest qpos and sensor deviation from C, the deviation at every control step, a
 control step where qpos deviates by more than 1e-3. The engine runs the jax implementation at
 "highest" (full float32) precision. One new JSON per call, with command, commit, machine.
 
-  python benchmarks/agreement.py --robots 3,5 --impls jax,warp --precisions highest,default
-  python benchmarks/agreement.py --physics timestep=0.01,substeps=10,integrator=Euler,root=front
+  python -m benchmarks.agreement --robots 3,5 --impls jax,warp --precisions highest,default
+  python -m benchmarks.agreement --physics timestep=0.01,substeps=10,integrator=Euler,root=front
 """
 
 from __future__ import annotations
@@ -26,10 +26,10 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from pimax.chain import model as chain, probe, step
+from pimax.chain import model as chain, step
+from tests import probe  # MJX against C on the same commands, as the tests measure it
 from pimax.chain.params import ChainParams
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
 
 
 def run(n: int, impl: str, p: ChainParams, precision: str | None, steps: int = 100) -> dict:
@@ -71,7 +71,7 @@ def main():
       for prec in (args.precisions.split(",") if impl == "jax" else ["default"]):
         rows.append(run(n, impl, p, None if prec == "default" else prec))
         print(rows[-1], flush=True)
-  import common
+  from benchmarks import common
   out = common.write(args.out or common.ROOT / "results" / "bench" / f"agreement_{device.replace(' ', '_')}.json",
                      dict(common.provenance(), card=device, physics=dataclasses.asdict(p), rows=rows))
   print(f"wrote {out}")

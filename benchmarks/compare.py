@@ -17,8 +17,8 @@ of time still returns what it measured), each for every --variants entry:
   (levers also traces the grid's physics, before and after, with jax.profiler: kernels per
   physics step, GPU busy time vs span; the trace files go to --trace-dir)
 
-  python benchmarks/compare.py                               # GPU: results/bench/compare_<card>.json
-  python benchmarks/compare.py --plot results/bench/compare_<card>.json
+  python -m benchmarks.compare                               # GPU: results/bench/compare_<card>.json
+  python -m benchmarks.compare --plot results/bench/compare_<card>.json
 
 Variants: "before" is the engine as it was (dt 0.01 s x 10 Euler substeps, chain rooted at
 robot 0, a batch per chain length, one MJX call per substep); "after" is the defaults.
@@ -37,8 +37,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-import common  # noqa: E402
+from benchmarks import common
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -34,8 +34,8 @@ count, in one call:
 
 Each figure is the median of --repeats timings of --steps control steps, after one warm-up.
 
-  python benchmarks/cpu_step.py                                  # results/bench/cpu_step_<cpu>.json
-  python benchmarks/cpu_step.py --experiments grid --threads 1,2,16
+  python -m benchmarks.cpu_step                                  # results/bench/cpu_step_<cpu>.json
+  python -m benchmarks.cpu_step --experiments grid --threads 1,2,16
 """
 
 from __future__ import annotations
@@ -50,8 +50,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-import common  # noqa: E402
+from benchmarks import common
 
 EXPERIMENTS = {
     "default": ("configs/default.toml", []),
@@ -192,8 +191,7 @@ def _time_dispatch(engine, steps: int, repeats: int) -> float:
     def body(datas, _):
       cmds = tuple(jnp.zeros((d.shape[0], 2 * w.spec.n_robots), jnp.float32) for w, d in zip(worlds, datas))
       frozen = tuple(jnp.zeros((d.shape[0],), bool) for d in datas)
-      new, sens, pos, bad = sim_mujoco.advance(worlds, None, datas, cmds, frozen)
-      return tuple(new), None
+      return tuple(o.data for o in sim_mujoco.SIMULATOR.advance(worlds, None, datas, cmds, frozen)), None
     return jax.lax.scan(body, datas, None, length=steps)[0]
 
   fn = jax.jit(jax.shard_map(local, mesh=engine.mesh, in_specs=P("runs"), out_specs=P("runs"), check_vma=False))
@@ -207,9 +205,9 @@ def _time_dispatch(engine, steps: int, repeats: int) -> float:
 def _pinned_learning(name: str, cores: int, steps: int, repeats: int) -> float:
   """The learning alone (`--learning-only`) in a process pinned to the first ``cores`` cores."""
   cpus = sorted(os.sched_getaffinity(0))[:cores]
-  cmd = ["taskset", "-c", ",".join(map(str, cpus)), sys.executable, __file__, "--learning-only", name,
+  cmd = ["taskset", "-c", ",".join(map(str, cpus)), sys.executable, "-m", "benchmarks.cpu_step", "--learning-only", name,
          "--steps", str(steps), "--repeats", str(repeats)]
-  out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+  out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=common.ROOT).stdout
   return json.loads(out.strip().splitlines()[-1])["learning_us"]
 
 

@@ -8,9 +8,9 @@ gives the largest relative difference and, for the time series (intrinsic PI, co
 entropy), the first logged control step where the two differ. One new JSON per call
 (results/bench/determinism_<card>.json), with the command, commit, machine and versions:
 
-  python benchmarks/determinism.py                            # the six configurations, simulator auto
-  python benchmarks/determinism.py --set 'simulator="mjx"' --set warp_deterministic=true
-  python benchmarks/determinism.py --compare results/a results/b
+  python -m benchmarks.determinism                            # the six configurations, simulator auto
+  python -m benchmarks.determinism --set 'simulator="mjx"' --set warp_deterministic=true
+  python -m benchmarks.determinism --compare results/a results/b
 """
 
 from __future__ import annotations
@@ -27,8 +27,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-import common  # noqa: E402
+from benchmarks import common
 
 SMALL = ["robots=[1, 3, 5]", 'control=["split", "combined"]', "seeds=4", "steps=1500", "chunk=100",
          "checkpoint_every=500", "keep_period=0", "metrics.record_window=1000", "metrics.traj_tail=500",

@@ -21,9 +21,9 @@ other physics or simulator):
 The physics checks run only where the candidate's physics differ from the baseline's. One new
 JSON per call, with the command, commit, machine and versions.
 
-  python benchmarks/fidelity.py --baseline results/fidelity/root-front --candidate results/fidelity/root-centre \
+  python -m benchmarks.fidelity --baseline results/fidelity/root-front --candidate results/fidelity/root-centre \
       --name centre --out results/bench/fidelity_root.json
-  python benchmarks/fidelity.py --baseline DIR_MJX --candidate DIR_MUJOCO --name mujoco --margins spread \
+  python -m benchmarks.fidelity --baseline DIR_MJX --candidate DIR_MUJOCO --name mujoco --margins spread \
       --out results/bench/fidelity_simulator.json
 """
 
@@ -43,29 +43,11 @@ from pimax.chain import probe
 from pimax.chain.params import ChainParams
 from pimax.report import stats
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-import sanity as sanity_check  # noqa: E402
+from tests import sanity as sanity_check  # the physical sanity check the tests apply, at length
 
 # The physics defaults of config.json schema 1 (pimax before the latency work): a schema-1
 # directory is read with these, explicitly, here only.
 SCHEMA_1_PHYSICS = dict(timestep=0.01, substeps=10, integrator="Euler", root="front")
-
-def tost(x, y, margin: float) -> tuple[float, float]:
-  """Two one-sided Welch t tests that mean(x) - mean(y) lies within ±margin (equivalence).
-  Returns (the difference of the means, p): equivalent at level a if p < a."""
-  x, y = _finite(x), _finite(y)
-  if len(x) < 2 or len(y) < 2:
-    return math.nan, math.nan
-  lower = scipy.stats.ttest_ind(x + margin, y, equal_var=False, alternative="greater").pvalue
-  upper = scipy.stats.ttest_ind(x - margin, y, equal_var=False, alternative="less").pvalue
-  return float(x.mean() - y.mean()), float(max(lower, upper))
-
-
-
-def _finite(x) -> np.ndarray:
-  x = np.asarray(x, float)
-  return x[np.isfinite(x)]
-
 
 SPREAD = 0.5
 MARGINS = {"intrinsic_pi_final": 0.05, "recorded_pi_mm": 0.10, "coverage_entropy_final": 0.15,
@@ -125,7 +107,7 @@ def equivalence(base: Runs, cand: Runs, margins: str = "fixed") -> list[dict]:
     for key, fixed in MARGINS.items():
       x, y = R.finite(crows, key), R.finite(brows, key)
       margin = SPREAD * stats.sd(y) if margins == "spread" else fixed
-      diff, p = tost(x, y, margin)
+      diff, p = stats.tost(x, y, margin)
       se = float(np.sqrt(x.var(ddof=1) / len(x) + y.var(ddof=1) / len(y)))
       dof = len(x) + len(y) - 2
       t = float(scipy.stats.t.ppf(1 - LEVEL, dof))
@@ -171,7 +153,7 @@ def main():
                   help="fixed per metric (MARGINS), or SPREAD x the baseline's seed sd per configuration")
   ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/bench/fidelity.json"))
   args = ap.parse_args()
-  import common
+  from benchmarks import common
   base = load(args.baseline)
   names = args.name or [c.name for c in args.candidate]
   out = dict(common.provenance(),

@@ -1,6 +1,6 @@
 """What a jax.profiler trace says about the GPU: kernels, copies, busy time, span.
 
-  python benchmarks/gputrace.py TRACE_DIR     # a folder jax.profiler.trace wrote
+  python -m benchmarks.gputrace TRACE_DIR     # a folder jax.profiler.trace wrote
 """
 
 from __future__ import annotations

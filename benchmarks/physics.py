@@ -2,8 +2,8 @@
 
 Not a test. Used by compare.py; on its own it prints a table:
 
-  python benchmarks/physics.py --batches 1,64,256 --robots 1,5          # CPU
-  python benchmarks/physics.py --batches 1,256,4096 --robots 1,3,5 --impl warp
+  python -m benchmarks.physics --batches 1,64,256 --robots 1,5          # CPU
+  python -m benchmarks.physics --batches 1,256,4096 --robots 1,3,5 --impl warp
 """
 
 from __future__ import annotations
@@ -27,6 +27,22 @@ def _chains(chains) -> tuple:
   return (chains,) if isinstance(chains, int) else tuple(chains)
 
 
+def _ten_calls(m, chains, params):
+  """The control step with one MJX-Warp FFI call per substep (what the engine did before
+  `mjx_warp.multistep`), returning what `step.make_step`'s step returns."""
+  idx = step.chain_indices(m, chains)
+  wheels = jnp.asarray([a for i in idx for a in i.wheel_qvel])
+  bodies = jnp.asarray([b for i in idx for b in i.robot_body])
+
+  def one(mx, d, actions):
+    v_max = mx.actuator_ctrlrange[0, 1]
+    d = d.replace(ctrl=jnp.clip(actions, -1.0, 1.0) * v_max)
+    d = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=params.substeps)[0]
+    return d, jnp.clip(d.qvel[wheels] / v_max, -1.0, 1.0), d.xpos[bodies, :2]
+
+  return one
+
+
 def bench_mjx(chains, batch: int, control_steps: int, params: ChainParams, impl: str, one_call: bool = True,
               repeats: int = 3, trace_dir=None) -> dict:
   """One world of ``chains`` (a chain length, or several sharing a world), ``batch`` worlds,
@@ -36,7 +52,7 @@ def bench_mjx(chains, batch: int, control_steps: int, params: ChainParams, impl:
   n_robots = sum(chains)
   m = chain.build(chains, params)
   mm = step.put_model(m, impl=impl)
-  one = step.make_step(m, chains, params, one_call)
+  one = step.make_step(m, chains, params) if one_call else _ten_calls(m, chains, params)
   d0 = step.make_data(m, mm, n_robots, batch)
 
   def run(data, key):

@@ -21,9 +21,9 @@ and, on a host with a GPU (MJX-Warp installed), in the same call:
 and, with --sections mujoco_batches (any host): the whole engine on MuJoCo C per chain length and
 batch, µs per control step (the C side of a crossover, for hosts where MJX-Warp is not at hand)
 
-  python benchmarks/speed.py                       # CPU figures
-  python benchmarks/speed.py --gpu                 # and the GPU sections (a GPU host)
-  python benchmarks/speed.py --sections single_run,paper_grid --threads 16
+  python -m benchmarks.speed                       # CPU figures
+  python -m benchmarks.speed --gpu                 # and the GPU sections (a GPU host)
+  python -m benchmarks.speed --sections single_run,paper_grid --threads 16
 """
 
 from __future__ import annotations
@@ -39,8 +39,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-import common  # noqa: E402
+from benchmarks import common
 
 SMALL_METRICS = ["metrics.record_window=1000", "metrics.traj_head=100", "metrics.traj_tail=100",
                  "metrics.null_shifts=2"]
@@ -164,8 +163,8 @@ def main():
   ap.add_argument("--robots", default="1,3,5")
   ap.add_argument("--out", type=pathlib.Path, default=None)
   args = ap.parse_args()
-  from pimax.engine import sim_mujoco
-  threads = args.threads or sim_mujoco.default_threads()
+  from pimax import machine
+  threads = args.threads or machine.usable_cores()
   res = dict(common.provenance(), threads=threads, simulator="mujoco")
   sections = args.sections.split(",")
   cpu = res["machine"]["cpu"]["model"].replace("(R)", "").replace(" ", "_").replace("/", "_")

@@ -40,17 +40,22 @@ def message(out: pathlib.Path, steps: int | None, resume: bool, prog: str = "pim
   return f"pimax: interrupted; step {have[-1]:,} is saved: `{prog} resume {out}` continues from it"
 
 
-def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False, prog: str = "pimax") -> None:
-  """From now on, Ctrl-C (SIGINT) ends this process with exit code 130 and `message`."""
+def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False, prog: str = "pimax"):
+  """From now on, Ctrl-C (SIGINT) ends this process with exit code 130 and `message`.
+  Returns ``undo()``, which puts the SIGINT handler and the wakeup fd back as they were."""
   out = pathlib.Path(out)
   r, w = os.pipe()
   os.set_blocking(w, False)
-  signal.set_wakeup_fd(w)
-  signal.signal(signal.SIGINT, lambda *_: None)  # the thread below acts; the main thread carries on
+  old_fd = signal.set_wakeup_fd(w)
+  old_handler = signal.signal(signal.SIGINT, lambda *_: None)  # the thread below acts; the main thread carries on
+  done = threading.Event()
 
   def wait():
     while True:
-      if int.from_bytes(os.read(r, 1), "little") == signal.SIGINT:
+      byte = os.read(r, 1)
+      if done.is_set() or not byte:
+        return
+      if int.from_bytes(byte, "little") == signal.SIGINT:
         break
     deadline = time.monotonic() + SAVE_WAIT_S
     while _in_progress(out / "checkpoints") and time.monotonic() < deadline:
@@ -64,3 +69,12 @@ def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False, pro
     os._exit(EXIT_INTERRUPTED)
 
   threading.Thread(target=wait, name="pimax-ctrl-c", daemon=True).start()
+
+  def undo() -> None:
+    done.set()
+    signal.signal(signal.SIGINT, old_handler)
+    signal.set_wakeup_fd(old_fd)
+    os.write(w, b"\0")  # wakes the thread, which sees `done` and returns
+    os.close(w)
+
+  return undo

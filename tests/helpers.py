@@ -88,3 +88,20 @@ def interrupt_after_checkpoint(config_path, out, sig, step=400, extra=(), timeou
 
 
 SIGKILL, SIGINT = signal.SIGKILL, signal.SIGINT
+
+
+def host_saveable(engine, state) -> list[dict]:
+  """`to_saveable` as NumPy, the real runs of each cohort only."""
+  import jax
+  from pimax.engine import sharding
+  saved = sharding.host(engine.to_saveable(state))
+  return [jax.tree.map(lambda x: x[:c.size], sv) for c, sv in zip(engine.plan.cohorts, saved)]
+
+
+def noisy_identity_max_pi(n: int, noise: float) -> float:
+  """Closed-form maximum PI of `noisy_identity` (bits)."""
+  h = 0.0
+  for q in (1.0 - noise, noise):
+    if q > 0:
+      h -= q * np.log2(q)
+  return float(np.log2(n) - h - (noise * np.log2(n - 1) if n > 1 else 0.0))

@@ -1,5 +1,5 @@
-"""Is a chain physically sane under random commands? MuJoCo C, long runs (for tests/test_chain.py
-and benchmarks/fidelity.py: not part of the package)."""
+"""Is a chain physically sane under random commands? MuJoCo C, long runs (tests/test_chain.py;
+benchmarks/fidelity.py applies it at length). Not part of the package."""
 
 from __future__ import annotations
 

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from pimax.chain import model as chain, probe, step
+from pimax.chain import model as chain, step
 from pimax.chain.params import ChainParams
-from benchmarks.sanity import sanity
+from tests import probe
+from tests.sanity import sanity
 
 P = ChainParams()
 

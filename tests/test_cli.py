@@ -25,7 +25,7 @@ def test_version_and_help_with_defaults():
   from pimax import cli as cli_mod
   parser = cli_mod._parser()
   subs = next(a for a in parser._actions if a.dest == "cmd").choices
-  assert set(subs) == {"run", "resume", "analyze", "report", "animate", "slim", "tabular"}
+  assert set(subs) == {"run", "resume", "analyze", "report", "animate", "slim", "migrate", "tabular"}
   for name, sub in subs.items():
     fmt = sub._get_formatter()
     for action in sub._actions:
@@ -249,3 +249,15 @@ def test_ctrl_c_while_the_results_are_written_is_finished_by_resume(long_toy, tm
   res = cli_run("resume", out, "--quiet")
   assert res.returncode == 0, res.stdout + res.stderr
   assert_same_results(out, ref)
+
+
+def test_the_ctrl_c_watch_undoes_itself(tmp_path):
+  """`stopper.watch` takes SIGINT and the wakeup fd; its undo puts both back as they were."""
+  import signal
+  from pimax import stopper
+  before = signal.getsignal(signal.SIGINT)
+  undo = stopper.watch(tmp_path, 10)
+  assert signal.getsignal(signal.SIGINT) is not before
+  undo()
+  assert signal.getsignal(signal.SIGINT) is before
+  assert signal.set_wakeup_fd(-1) == -1  # none was set before the watch, and none is now

@@ -12,6 +12,7 @@ import pytest
 from pimax import config, results
 from pimax.chain import meta as chain_meta
 from pimax.engine import api, branch, checkpoint, program
+from tests import helpers
 from tests.helpers import SIGKILL, TOY, assert_same_results, assert_trees_equal, cli_run, interrupt_after_checkpoint, npz
 
 
@@ -239,12 +240,12 @@ def test_a_world_that_blows_up_freezes_its_runs_and_leaves_the_others(simulator,
   exp = config.from_dict(dict(TOY, robots=[1, 2], control=["split"], fuse=fuse, steps=400, simulator=simulator))
   engine = program.build(api.make_plan(exp))
   state, _ = engine.advance(engine.init())
-  at_200 = program.host_saveable(engine, state)
+  at_200 = helpers.host_saveable(engine, state)
   clean, _ = engine.advance(state)
   poisoned_state = _poison(engine, engine.advance(engine.init())[0], 0, 1)
-  poisoned = program.host_saveable(engine, poisoned_state)
+  poisoned = helpers.host_saveable(engine, poisoned_state)
   bad, _ = engine.advance(poisoned_state)
-  clean, bad = program.host_saveable(engine, clean), program.host_saveable(engine, bad)
+  clean, bad = helpers.host_saveable(engine, clean), helpers.host_saveable(engine, bad)
   plan = engine.plan
   in_world_1 = [(c, 1) for c in plan.groups[0].cohorts]  # world 1 of group 0 holds run 1 of each of its cohorts
   assert len(in_world_1) == (2 if fuse == "world" else 1)

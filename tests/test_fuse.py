@@ -12,6 +12,7 @@ import pytest
 
 from pimax import config
 from pimax.engine import api, program
+from tests import helpers
 from tests.helpers import TOY, assert_trees_equal
 
 EXP = dict(TOY, robots=[1, 2], control=["split"], steps=200, checkpoint_every=200,
@@ -21,7 +22,7 @@ EXP = dict(TOY, robots=[1, 2], control=["split"], steps=200, checkpoint_every=20
 def _advance(**kw):
   engine = program.build(api.make_plan(config.from_dict(dict(EXP, **kw))))
   state, streams = engine.advance(engine.init())
-  return engine, program.host_saveable(engine, state), streams
+  return engine, helpers.host_saveable(engine, state), streams
 
 
 def test_on_mujoco_a_run_is_bitwise_the_same_alone_or_beside_others():
@@ -86,7 +87,7 @@ def test_mjx_one_world_computes_the_runs_of_a_batch_per_chain_length(mjx_by_fuse
 def test_mjx_one_layout_is_bitwise_its_own_rerun(mjx_by_fuse):
   engine, first, _ = mjx_by_fuse["world"]
   state, _ = engine.advance(engine.init())
-  again = program.host_saveable(engine, state)
+  again = helpers.host_saveable(engine, state)
   for a, b in zip(first, again):
     for k in ("physics", "s", "pi_log", "record"):
       np.testing.assert_array_equal(a[k], b[k])
@@ -102,7 +103,7 @@ def _saved(threads=None, **kw):
   state = engine.init()
   for _ in range(2):
     state, _ = engine.advance(state)
-  return {c.label: sv for c, sv in zip(engine.plan.cohorts, program.host_saveable(engine, state))}
+  return {c.label: sv for c, sv in zip(engine.plan.cohorts, helpers.host_saveable(engine, state))}
 
 
 @pytest.mark.slow

@@ -14,7 +14,7 @@ import pytest
 from pimax import config, results
 from pimax.chain import model as chain_model, step as chain_step
 from pimax.engine import api, checkpoint, plan as plan_mod, program, runs
-from tests import percohort
+from tests import helpers, percohort, probe
 from tests.helpers import TOY, assert_trees_equal, cli_run, npz
 
 T, LOG = 60, 20
@@ -88,7 +88,7 @@ def _run(engine, chunks=1):
   state = engine.init()
   for _ in range(chunks):
     state, streams = engine.advance(state)
-  return program.host_saveable(engine, state), streams
+  return helpers.host_saveable(engine, state), streams
 
 
 def test_the_engine_steps_exactly_a_serial_mj_step_loop():
@@ -109,7 +109,7 @@ def test_the_engine_steps_exactly_a_serial_mj_step_loop():
       d.ctrl[:] = np.clip(centres[j, t].astype(np.float64), -1, 1) * p.v_max
       for _ in range(p.substeps):
         mujoco.mj_step(m, d)
-      np.testing.assert_array_equal(sens[j, t], chain_step.sensors_of(m, 1, d.qvel, p.v_max).astype(np.float32))
+      np.testing.assert_array_equal(sens[j, t], probe.sensors_of(m, 1, d.qvel, p.v_max).astype(np.float32))
       body = chain_model.indices(m, 1).robot_body[0]  # xpos as mj_step leaves it: before its last substep
       np.testing.assert_array_equal(positions[j, t, 0], d.xpos[body, :2].astype(np.float32))
     state = np.zeros(mujoco.mj_stateSize(m, chain_step.STATE_SPEC))
@@ -159,7 +159,7 @@ def test_a_branch_carries_learners_and_physics_across_simulators(toy, tmp_path):
   assert info == dict(dir=str(parent), step=400, fresh_physics=False)
   fresh = program.build(api.make_plan(config.with_values(mine, dict(init=dict(fresh_physics=True)))))
   saved, info, _ = branch.seed(fresh)
-  init = program.host_saveable(fresh, fresh.init())
+  init = helpers.host_saveable(fresh, fresh.init())
   np.testing.assert_array_equal(np.asarray(saved[0]["physics"])[:2], init[0]["physics"])
   np.testing.assert_array_equal(np.asarray(saved[0]["learner"]["alpha"])[:2], ref[0]["learner"]["alpha"])
   assert info["fresh_physics"] is True

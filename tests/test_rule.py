@@ -211,3 +211,32 @@ def test_blocked_update_gives_a_controller_the_same_bits_in_any_batch():
     chex.assert_trees_all_equal(ref, first(k))
   chex.assert_trees_all_close(ref, jax.tree.map(lambda x: np.asarray(x)[:4], jax.vmap(rule.update)(*args)),
                               rtol=1e-5, atol=1e-7)
+
+
+def test_floor_zero_is_allowed_and_a_zero_entry_is_absorbing():
+  """floor = 0 validates; the replicator step alpha (F - sum alpha F) leaves a zero entry at
+  zero for ever, while the others keep learning (the exact-gradient convergence tests need it)."""
+  from pimax import config
+  assert config.from_dict(dict(learning=dict(floor=0.0))).learning.floor == 0.0
+  st = rule.init(3, 3)
+  st = st.replace(alpha=st.alpha.at[0].set(jnp.array([0.0, 0.5, 0.5])))
+  rng = np.random.default_rng(7)
+  for k in range(300):
+    s, a, t = (int(v) for v in rng.integers(0, 3, 3))
+    st = rule.update(st, s, a, t, jnp.float32(0.5), 0.0)
+  alpha = np.asarray(st.alpha)
+  assert alpha[0, 0] == 0.0 and np.isclose(alpha[0].sum(), 1.0)
+  assert np.abs(alpha[1:] - 1 / 3).max() > 1e-3  # the rows without a zero moved
+
+
+def test_an_inactive_update_returns_the_state_bit_for_bit():
+  rng = np.random.default_rng(8)
+  st = rule.init(4, 4)
+  for _ in range(20):
+    s, a, t = (int(v) for v in rng.integers(0, 4, 3))
+    st = rule.update(st, s, a, t, jnp.float32(0.3))
+  same = rule.update(st, 1, 2, 3, jnp.float32(0.3), active=False)
+  for f in ("alpha", "p", "delta", "n", "n_sa"):
+    np.testing.assert_array_equal(np.asarray(getattr(same, f)), np.asarray(getattr(st, f)), err_msg=f)
+  moved = rule.update(st, 1, 2, 3, jnp.float32(0.3), active=True)
+  assert not np.array_equal(np.asarray(moved.delta[1, 2]), np.asarray(st.delta[1, 2]))

@@ -32,7 +32,7 @@ def test_bootstrap_ci_covers_the_mean_about_95_percent_of_the_time():
 
 
 def test_tost_accepts_equal_means_and_rejects_a_shift_beyond_the_margin():
-  from benchmarks.fidelity import tost  # the two-sample equivalence test of the fidelity benchmark
+  tost = stats.tost  # the two-sample equivalence test of the fidelity benchmark
   rng = np.random.default_rng(4)
   x, y = rng.normal(0, 0.05, 32), rng.normal(0.01, 0.05, 32)
   assert tost(x, y, 0.05)[1] < 0.05

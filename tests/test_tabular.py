@@ -7,6 +7,7 @@ import pytest
 
 from pimax import schedules
 from pimax.tabular import worlds as tabular
+from tests import helpers
 
 
 def test_worlds_are_stochastic_tensors():
@@ -31,12 +32,12 @@ def test_true_pi_known_values():
   assert float(tabular.true_pi(tabular.identity(n), perm)) == pytest.approx(np.log2(3), rel=1e-5)
   assert float(tabular.true_pi(tabular.identity(n), uniform)) == pytest.approx(0.0, abs=1e-6)
   ni = tabular.noisy_identity(n, 0.1)
-  assert float(tabular.true_pi(ni, perm)) == pytest.approx(tabular.noisy_identity_max_pi(n, 0.1), rel=1e-4)
+  assert float(tabular.true_pi(ni, perm)) == pytest.approx(helpers.noisy_identity_max_pi(n, 0.1), rel=1e-4)
 
 
 @pytest.mark.parametrize("world,closed", [
     (tabular.identity(3), np.log2(3)),
-    (tabular.noisy_identity(3, 0.1), tabular.noisy_identity_max_pi(3, 0.1)),
+    (tabular.noisy_identity(3, 0.1), helpers.noisy_identity_max_pi(3, 0.1)),
 ])
 def test_max_pi_finds_the_closed_form(world, closed):
   assert tabular.max_pi(world, restarts=4) == pytest.approx(closed, rel=1e-6)

@@ -7,7 +7,8 @@ import pytest
 from mujoco import mjx
 
 from pimax import config
-from pimax.chain import model as chain, mjx_warp, probe, step
+from pimax.chain import model as chain, mjx_warp, step
+from tests import helpers, probe
 from pimax.chain.params import ChainParams
 from pimax.engine import api, program
 from tests.helpers import TOY, assert_trees_equal
@@ -61,14 +62,14 @@ def test_warp_sweeps_physics_inside_one_cohort_and_resumes_bit_exactly():
   swept = program.build(api.make_plan(config.from_dict(dict(WARP, physics=dict(servo_gain=[0.002, 0.004])))))
   alone = program.build(api.make_plan(config.from_dict(dict(WARP, physics=dict(servo_gain=0.004)))))
   st, _ = swept.advance(swept.init())
-  saved = program.host_saveable(swept, st)
-  a, b = saved[0], program.host_saveable(alone, alone.advance(alone.init())[0])[0]
+  saved = helpers.host_saveable(swept, st)
+  a, b = saved[0], helpers.host_saveable(alone, alone.advance(alone.init())[0])[0]
   np.testing.assert_allclose(a["physics"][2:], b["physics"], atol=1e-5)
   np.testing.assert_array_equal(a["s"][2:], b["s"])
   assert not np.allclose(a["physics"][:2], b["physics"], atol=1e-3)  # the other gain moved otherwise
   st, _ = swept.advance(st)
   resumed, _ = swept.advance(swept.from_saveable(program.put_saveable(swept, saved)))
-  a, b = program.host_saveable(swept, st), program.host_saveable(swept, resumed)
+  a, b = helpers.host_saveable(swept, st), helpers.host_saveable(swept, resumed)
   assert_trees_equal(a, b)
   assert np.all(a[0]["failed_at"] == -1) and np.all(a[0]["t"] == 40)
 
@@ -80,26 +81,46 @@ def test_a_control_step_in_one_warp_call_is_bitwise_ten_calls():
   m = chain.build(n)
   mm = step.put_model(m, "warp")
   acts = jnp.asarray(np.random.default_rng(3).uniform(-1, 1, (5, batch, 2 * n)), jnp.float32)
+  one_call = step.make_step(m, n, P)
+
+  def ten_calls(mx, d, a):  # one FFI call per substep: mjx.step in a scan
+    d = d.replace(ctrl=jnp.clip(a, -1.0, 1.0) * mx.actuator_ctrlrange[0, 1])
+    return jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=P.substeps)[0]
+
   out = {}
-  for one_call in (True, False):
-    f = jax.jit(jax.vmap(step.make_step(m, n, P, one_call=one_call), in_axes=(None, 0, 0)))
+  for name, fn in (("one", lambda mx, d, a: one_call(mx, d, a)[0]), ("ten", ten_calls)):
+    f = jax.jit(jax.vmap(fn, in_axes=(None, 0, 0)))
     d0 = step.make_data(m, mm, n, batch)
     d = jax.jit(jax.vmap(lambda _: mjx.forward(mm, d0)))(jnp.arange(batch))
     for a in acts:
-      d, sens, _ = f(mm, d, a)
-    out[one_call] = (np.asarray(d.qpos), np.asarray(d.qvel), np.asarray(sens))
-  for a, b in zip(out[True], out[False]):
+      d = f(mm, d, a)
+    out[name] = (np.asarray(d.qpos), np.asarray(d.qvel))
+  for a, b in zip(out["one"], out["ten"]):
     np.testing.assert_array_equal(a, b)
-  assert np.ptp(out[True][0][:, 0]) > 0  # the worlds moved apart
+  assert np.ptp(out["one"][0][:, 0]) > 0  # the worlds moved apart
 
 
 def test_warp_atomics_mode_is_per_process_and_a_second_mode_is_refused():
   """Warp's deterministic mode belongs to the process: the engine sets it once from the config,
   and a program asking for the other mode in the same process is refused, not silently run in
-  the first one's."""
+  the first one's. (It starts from a forgotten mode, whichever warp test ran before.)"""
+  mjx_warp.reset()
+  mjx_warp.configure(True)
+  with pytest.raises(ValueError, match="warp_deterministic=false: this process already runs"):
+    mjx_warp.configure(False)
+  mjx_warp.reset()
   engine = program.build(api.make_plan(config.from_dict(WARP)))  # warp_deterministic = false
   assert engine.plan.impl == "warp" and engine.plan.simulator == "mjx"
   with pytest.raises(ValueError, match="warp_deterministic=true: this process already runs MJX-Warp with "
                                        "warp_deterministic=false"):
     program.build(api.make_plan(config.from_dict(dict(WARP, warp_deterministic=True))))
   mjx_warp.configure(False)  # the same mode again is fine
+
+
+def test_every_private_name_the_warp_backend_uses_is_there_or_named(monkeypatch):
+  mjx_warp.check_private_names()  # the pinned MuJoCo and Warp have them all
+  monkeypatch.setattr(mjx_warp, "PRIVATE", mjx_warp.PRIVATE + (("mujoco.mjx.warp.forward", "_gone"),
+                                                               ("no_such_module", "x")))
+  with pytest.raises(RuntimeError, match=r"MJX-Warp: this MuJoCo \(3\.[0-9.]+\) / Warp \([0-9.]+\) lacks "
+                                         r"mujoco\.mjx\.warp\.forward\._gone, no_such_module\.x"):
+    mjx_warp.check_private_names()

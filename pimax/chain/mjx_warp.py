@@ -6,15 +6,58 @@ with). `configure(deterministic)` sets them once, when a program of impl "warp" 
 second program in the same process that asks for the other atomics mode is refused (the mode
 is the process's, so one of the two would silently run in the other's). `multistep(n)` is the
 wrapper that runs a control step's n physics steps in one MJX-Warp call.
+
+Both reach into names MJX and Warp do not publish (`PRIVATE`); `check_private_names` finds
+each when a warp world is built (not at import: Warp is optional and slow to import) and
+names the MuJoCo and Warp versions where one is missing.
 """
 
 from __future__ import annotations
 
 import functools
+import importlib
+import threading
 
 import jax
 
 _ACTIVE: dict = {}  # the settings this process's Warp runs with, once a program has set them
+_SHIM_LOCK = threading.Lock()  # MJX reads its shim from its module: one trace swaps it at a time
+
+# (module, attribute) that pimax uses and MJX / Warp keep private.
+PRIVATE = (("mujoco.mjx.warp.forward", "_step_shim"), ("mujoco.mjx.warp.forward", "_step_jax_impl"),
+           ("mujoco.mjx.warp.ffi", "marshal_jax_warp_callable"), ("mujoco.mjx.warp.ffi", "marshal_custom_vmap"),
+           ("mujoco.mjx.third_party.mujoco_warp._src.types", "OverflowType"), ("warp._src.context", "user_modules"))
+
+
+def check_private_names() -> None:
+  """Raises RuntimeError naming the MuJoCo and Warp versions when a private name pimax uses is
+  gone (`PRIVATE`, and the `_impl` fields of MJX-Warp's Model.opt and Data)."""
+  import mujoco
+  missing = []
+  for module, name in PRIVATE:
+    try:
+      if not hasattr(importlib.import_module(module), name):
+        missing.append(f"{module}.{name}")
+    except ImportError:
+      missing.append(f"{module}.{name}")
+  from mujoco import mjx
+  for cls in (mjx.Data, mjx.Option):
+    if "_impl" not in getattr(cls, "__dataclass_fields__", {}) and not hasattr(cls, "_impl"):
+      missing.append(f"mujoco.mjx.{cls.__name__}._impl")
+  if missing:
+    try:
+      import warp
+      wv = warp.__version__
+    except ImportError:
+      wv = "not installed"
+    raise RuntimeError(f"MJX-Warp: this MuJoCo ({mujoco.__version__}) / Warp ({wv}) lacks {', '.join(missing)}, "
+                       f"which pimax's warp implementation uses; install the versions pyproject.toml pins "
+                       f"(pip install -e \".[warp]\"), or use impl=\"jax\"")
+
+
+def reset() -> None:
+  """Forgets the atomics mode a program set (for tests: Warp's own setting stays as it is)."""
+  _ACTIVE.clear()
 
 
 def configure(deterministic: bool) -> None:
@@ -24,6 +67,7 @@ def configure(deterministic: bool) -> None:
   Raises:
     ValueError: when this process already runs Warp with the other atomics mode.
   """
+  check_private_names()
   import warp
   if _ACTIVE and _ACTIVE["deterministic"] != deterministic:
     raise ValueError(f"warp_deterministic={str(deterministic).lower()}: this process already runs MJX-Warp with "
@@ -77,11 +121,12 @@ def multistep(n: int):
       one(*args, **kwargs)
 
   def traced(m, d):
-    mjxw_forward._step_shim = shim
-    try:
-      return mjxw_forward._step_jax_impl(m, d)  # pylint: disable=protected-access
-    finally:
-      mjxw_forward._step_shim = one
+    with _SHIM_LOCK:
+      mjxw_forward._step_shim = shim
+      try:
+        return mjxw_forward._step_jax_impl(m, d)  # pylint: disable=protected-access
+      finally:
+        mjxw_forward._step_shim = one
 
   @jax.custom_batching.custom_vmap
   @ffi.marshal_jax_warp_callable

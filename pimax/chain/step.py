@@ -1,7 +1,7 @@
 """The pure control step of one world in MJX (docs/method.md §4).
 
 `make_step(model, chains, params)` does the static work once (indices) and returns
-``step(mjx_model, data, actions) -> (data, sensors, pos)``: a `lax.scan` over ``substeps``
+``step(mjx_model, data, actions) -> (data, sensors, positions)``: a `lax.scan` over ``substeps``
 calls of `mjx.step`, written for one world, to be vmapped by the caller (over worlds, and over
 model fields for physics sweeps). A world holds one chain or several (`model.mjcf`); their
 actions, sensors and positions are concatenated in chain order.
@@ -69,43 +69,36 @@ def overflowed(data) -> jax.Array:
       (impl.overflow & slots) != 0)
 
 
-def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainParams, one_call: bool = True):
+def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainParams):
   """Builds the one-world control step. With MJX-Warp, a control step's substeps run in one
-  FFI call (`mjx_warp.multistep`; ``one_call=False``, one call each, is for benchmarks).
+  FFI call (`mjx_warp.multistep`).
 
   Returns:
     ``step(mjx_model, data, actions)`` where ``actions`` is (2 R,) in [-1, 1] (R robots in
     all; left, right per robot, robots in chain order). It returns the new data, the sensor
     vector (2 R,) — each wheel's joint velocity relative to its robot over v_max, clipped to
-    [-1, 1] — and each chain's centre robot's planar position (n_chains, 2), as computed by
-    the last substep's kinematics (one physics step stale).
+    [-1, 1] — and every robot's planar position (R, 2), in chain and robot order, as computed
+    by the last substep's kinematics (one physics step stale).
   """
   chains = (chains,) if isinstance(chains, int) else tuple(chains)
   idx = chain_indices(model, chains)
   wheel_dofs = jnp.asarray([a for i in idx for a in i.wheel_qvel])
-  centres = jnp.asarray([i.centre_body for i in idx])
+  bodies = jnp.asarray([b for i in idx for b in i.robot_body])
   actuators = np.asarray([a for i in idx for a in i.actuators])
   if not np.array_equal(actuators, np.arange(model.nu)):
     raise ValueError("make_step: actuators must be in chain and robot order (left, right)")
   substeps = params.substeps
-  multistep = mjx_warp.multistep(substeps) if one_call else None
+  multistep = mjx_warp.multistep(substeps)
 
   def step(mjx_model, data, actions):
     # v_max from the model (the actuators' ctrlrange), so a v_max sweep batches like any field.
     v_max = mjx_model.actuator_ctrlrange[0, 1]
     data = data.replace(ctrl=jnp.clip(actions, -1.0, 1.0) * v_max)
-    if multistep is not None and mjx_model.impl == mjx.Impl.WARP:
+    if mjx_model.impl == mjx.Impl.WARP:
       data = multistep(mjx_model, data)
     else:
       data, _ = jax.lax.scan(lambda d, _: (mjx.step(mjx_model, d), None), data, None, length=substeps)
     sensors = jnp.clip(data.qvel[wheel_dofs] / v_max, -1.0, 1.0)
-    return data, sensors, data.xpos[centres, :2]
+    return data, sensors, data.xpos[bodies, :2]
 
   return step
-
-
-def sensors_of(model: mujoco.MjModel, n_robots: int, qvel, v_max: float):
-  """Sensor vector of a single-chain world from a qvel array (C-engine or NumPy side), as
-  `make_step` computes it."""
-  idx = chain_model.indices(model, n_robots)
-  return np.clip(np.asarray(qvel)[..., list(idx.wheel_qvel)] / v_max, -1.0, 1.0)

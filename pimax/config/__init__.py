@@ -24,7 +24,7 @@ import tomllib
 from pimax.config.checks import _check_type, _fields, _is_int, did_you_mean, validate
 from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
                                  SIMULATORS, ConfigError, Experiment, Init, LearningPoint, Learning, Metrics, Run, controllers,
-                                 dotted, label, resolved_params, sensor_states)
+                                 _plain, dotted, label, resolved_params, sensor_states)
 
 __all__ = ["CONTROL", "FUSE", "IMPLS", "SIMULATORS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION",
            "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers", "dotted",
@@ -56,21 +56,22 @@ def _merge(cls, base: dict, data: dict, prefix: str = "") -> dict:
   return out
 
 
-def _frozen(value):
-  """Lists as tuples, recursively."""
-  if isinstance(value, (list, tuple)):
-    return tuple(_frozen(v) for v in value)
-  return value
-
-
 def _build(data: dict) -> Experiment:
-  """A frozen Experiment from a merged plain dict. The [physics] table is kept sorted by field, so
-  the physics points (and the runs) come in one order whether the experiment was read from its
-  file or from config.json (written with sorted keys)."""
-  kw = {k: _frozen(v) for k, v in data.items() if k not in ("learning", "metrics", "init", "physics")}
-  return Experiment(**kw, learning=Learning(**{k: _frozen(v) for k, v in data["learning"].items()}),
-                    metrics=Metrics(**data["metrics"]), init=Init(**data["init"]),
-                    physics=tuple(sorted((k, _frozen(v)) for k, v in data["physics"].items())))
+  """A frozen, validated Experiment from a merged plain dict (`Experiment.__post_init__`
+  normalises it: the [physics] table sorted by field, so the physics points and the runs come
+  in one order whether the experiment was read from its file or from config.json)."""
+  kw = {k: v for k, v in data.items() if k not in ("learning", "metrics", "init")}
+  return Experiment(**kw, learning=Learning(**data["learning"]), metrics=Metrics(**data["metrics"]),
+                    init=Init(**data["init"]))
+
+
+def _defaults() -> dict:
+  """Experiment's field defaults as the nested dict a file would give (the metrics windows
+  still open: `from_dict` merges a file over this, and the windows are derived after)."""
+  base = {f.name: (dataclasses.asdict(f.default) if dataclasses.is_dataclass(f.default) else f.default)
+          for f in dataclasses.fields(Experiment)}
+  base["physics"] = {}
+  return _plain(base)
 
 
 def parse_set(item: str) -> dict:
@@ -103,11 +104,7 @@ def deep_update(a: dict, b: dict) -> dict:
 
 def from_dict(data: dict) -> Experiment:
   """An Experiment from a (nested) dict of overrides: merged, derived, validated."""
-  merged = _merge(Experiment, Experiment().to_dict(), copy.deepcopy(data))
-  _derive(merged)
-  exp = _build(merged)
-  validate(exp)
-  return exp
+  return _build(_merge(Experiment, _defaults(), copy.deepcopy(data)))
 
 
 def load(path: str | pathlib.Path | None, sets: list[str] = ()) -> Experiment:
@@ -142,19 +139,6 @@ def with_sets(exp: Experiment, sets: list[str]) -> Experiment:
   for item in sets:
     deep_update(overrides, parse_set(item))
   return with_values(exp, overrides)
-
-
-def _derive(data: dict) -> None:
-  """Fills the metrics windows a file leaves open (in the merged dict), so that `--set
-  steps=200 --set chunk=100` works on any file: log_every divides chunk, coverage_window is a
-  multiple of it."""
-  m, chunk, steps = data["metrics"], data["chunk"], data["steps"]
-  if m["log_every"] is None and _is_int(chunk) and chunk > 0:
-    m["log_every"] = math.gcd(chunk, 1000)
-  log_every = m["log_every"]
-  if m["coverage_window"] is None and _is_int(log_every) and log_every > 0 and _is_int(steps):
-    window = max(log_every, 1000 // log_every * log_every)
-    m["coverage_window"] = max(log_every, min(window, steps // log_every * log_every))
 
 
 def parse_parent(spec: str) -> tuple[pathlib.Path, int | None]:

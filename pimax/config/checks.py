@@ -11,8 +11,9 @@ import typing
 from typing import Any
 
 from pimax.chain import params as chain_params
-from pimax.config.schema import (CONTROL, FUSE, IMPLS, PER_RUN, SCHEDULES, SIMULATORS, ConfigError, Experiment, _plain,
-                                 dotted, resolved_params)
+from pimax.config.names import (CONTROL, FUSE, IMPLS, PER_RUN, SCHEDULES, SIMULATORS, ConfigError, _plain, dotted,
+                                resolved_params)
+# (An `Experiment` in the annotations is pimax.config.schema's, which imports this module.)
 
 
 def _fields(cls) -> dict[str, Any]:

@@ -9,29 +9,17 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from typing import Any
 
-from pimax.chain import params as chain_params
 
-SCHEMA_VERSION = 2  # of config.json; 1 had no version (and other physics defaults)
-SCHEDULES = ("harmonic", "floored", "warm", "warm_floored", "constant")
-CONTROL = ("split", "combined")
-SIMULATORS = ("auto", "mujoco", "mjx")
-IMPLS = ("auto", "jax", "warp")
-FUSE = ("auto", "none", "length", "world")
-LEARNING_SWEEPABLE = ("schedule", "eta_min", "eta0", "k0", "floor")
-# A run's own values (a list of any of them sweeps): the learning schedule and floor, and the
-# sensor noise, which sits at the top level of a file.
-PER_RUN = LEARNING_SWEEPABLE + ("sensor_noise",)
+from pimax.config.checks import validate
+from pimax.config.names import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
+                                SIMULATORS, ConfigError, _plain, dotted, frozen_value, resolved_params)
 
-
-def dotted(name: str) -> str:
-  """The key of a per-run value in a file and in --set: 'learning.eta0', 'sensor_noise'."""
-  return "sensor_noise" if name == "sensor_noise" else f"learning.{name}"
-
-
-class ConfigError(ValueError):
-  pass
+__all__ = ["CONTROL", "FUSE", "IMPLS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION", "SIMULATORS",
+           "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers",
+           "derived_metrics", "dotted", "frozen_value", "label", "resolved_params", "sensor_states"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +33,10 @@ class Learning:
   k0: Any = 1000  # warm, warm_floored: updates at eta0 before the harmonic decay
   floor: Any = 1e-6  # alpha entries are clamped to >= floor and rows renormalised
   frozen: bool = False  # act with the policy, learn nothing (analysis runs, branches)
+
+  def __post_init__(self):
+    for f in dataclasses.fields(self):  # a list given directly is a sweep axis: kept as a tuple
+      object.__setattr__(self, f.name, frozen_value(getattr(self, f.name)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +101,20 @@ class Run:
     return {**{f"physics.{k}": v for k, v in self.physics}, **self.learning.dotted()}
 
 
+def derived_metrics(m: "Metrics", chunk, steps) -> "Metrics":
+  """The metrics windows left open (None) filled in, so that `--set steps=200 --set chunk=100`
+  works on any file: log_every divides chunk, coverage_window is a multiple of it."""
+  ints = lambda *v: all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v)
+  log_every = m.log_every
+  if log_every is None and ints(chunk):
+    log_every = math.gcd(chunk, 1000)
+  window = m.coverage_window
+  if window is None and ints(log_every, steps):
+    w = max(log_every, 1000 // log_every * log_every)
+    window = max(log_every, min(w, steps // log_every * log_every))
+  return dataclasses.replace(m, log_every=log_every, coverage_window=window)
+
+
 def controllers(robots: int, control: str) -> int:
   """Controllers of a run: one per wheel (split) or per robot (combined)."""
   return 2 * robots if control == "split" else robots
@@ -148,6 +154,17 @@ class Experiment:
   metrics: Metrics = Metrics()
   init: Init = Init()
   physics: tuple = ()  # ((ChainParams field, value), ...): overrides, a tuple value sweeps
+
+  def __post_init__(self):
+    """Normalised and validated however it was made (from a file, a dict, or directly): lists
+    become tuples, a [physics] dict the sorted override pairs, the metrics windows left open are
+    derived from steps and chunk; a bad value raises ConfigError."""
+    for name in ("robots", "control", "bins", "seeds", "sensor_noise"):
+      object.__setattr__(self, name, frozen_value(getattr(self, name)))
+    physics = self.physics.items() if isinstance(self.physics, dict) else self.physics
+    object.__setattr__(self, "physics", tuple(sorted((k, frozen_value(v)) for k, v in physics)))
+    object.__setattr__(self, "metrics", derived_metrics(self.metrics, self.chunk, self.steps))
+    validate(self)
 
   # ------------------------------------------------------------------ derived
   @property
@@ -208,17 +225,3 @@ class Experiment:
     out = _plain(dataclasses.asdict(self))
     out["physics"] = {k: _plain(v) for k, v in self.physics}
     return out
-
-
-def _plain(x):
-  """Tuples as lists, recursively (the JSON and TOML form)."""
-  if isinstance(x, dict):
-    return {k: _plain(v) for k, v in x.items()}
-  if isinstance(x, (list, tuple)):
-    return [_plain(v) for v in x]
-  return x
-
-
-def resolved_params(point) -> chain_params.ChainParams:
-  """The full ChainParams of a physics point (override pairs or a dict)."""
-  return chain_params.ChainParams(**dict(point))

@@ -27,8 +27,6 @@ def split_index(i, b: int):
 
 
 def plt():
-  import matplotlib
-  matplotlib.use("Agg")
   import matplotlib.pyplot as pyplot
   return pyplot
 

@@ -57,6 +57,17 @@ def tost_one(x, low: float, high: float) -> tuple[float, float]:
   return float(x.mean()), float(max(p_low, p_high))
 
 
+def tost(x, y, margin: float) -> tuple[float, float]:
+  """Two one-sided Welch t tests that mean(x) - mean(y) lies within ±margin (equivalence).
+  Returns (the difference of the means, p): equivalent at level a if p < a."""
+  x, y = _finite(x), _finite(y)
+  if len(x) < 2 or len(y) < 2:
+    return math.nan, math.nan
+  lower = scipy.stats.ttest_ind(x + margin, y, equal_var=False, alternative="greater").pvalue
+  upper = scipy.stats.ttest_ind(x - margin, y, equal_var=False, alternative="less").pvalue
+  return float(x.mean() - y.mean()), float(max(lower, upper))
+
+
 def mean_ci(x, level: float = 0.95) -> tuple[float, float]:
   """Mean and the half-width of its t interval (for CI-against-seeds plots)."""
   x = _finite(x)

@@ -53,8 +53,6 @@ def run(out: pathlib.Path, world: str = "noisy_identity", n: int = 3, steps: int
 
 
 def _plot(path, x, log, best, config):
-  import matplotlib
-  matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   fig, ax = plt.subplots(figsize=(6, 3.5), constrained_layout=True)
   for key, colour in (("true_pi", "black"), ("intrinsic_pi", "tab:blue")):

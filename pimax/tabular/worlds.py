@@ -41,15 +41,6 @@ def noisy_identity(n: int, noise: float) -> np.ndarray:
   return np.tile(ch[None], (n, 1, 1))
 
 
-def noisy_identity_max_pi(n: int, noise: float) -> float:
-  """Closed-form maximum PI of `noisy_identity` (bits)."""
-  h = 0.0
-  for q in (1.0 - noise, noise):
-    if q > 0:
-      h -= q * np.log2(q)
-  return float(np.log2(n) - h - (noise * np.log2(n - 1) if n > 1 else 0.0))
-
-
 def lag(n: int, gain: float) -> np.ndarray:
   """A first-order lag imitating a wheel: v' = v + gain (c - v), then binned.
 
