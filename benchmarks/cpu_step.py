@@ -227,11 +227,11 @@ def learning_only(name: str, steps: int, repeats: int) -> dict:
 def _learning_s(engine, exp, steps: int, repeats: int) -> float:
   import jax
   import jax.numpy as jnp
-  from pimax.engine import runs
+  from pimax.engine import layout, runs
   learn_s = 0.0
   for flat, params in zip(engine.flats, engine.params):
     p = jax.tree.map(np.asarray, params)
-    p = runs.RunParams(**{k: jnp.asarray(getattr(p, k)) for k in runs.RunParams.__dataclass_fields__})
+    p = layout.RunParams(**{k: jnp.asarray(getattr(p, k)) for k in layout.RunParams.__dataclass_fields__})
     st = runs.init(flat, exp, p, jnp.zeros(flat.wheels))
     log_every = exp.metrics.log_every
 

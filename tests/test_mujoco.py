@@ -13,7 +13,7 @@ import pytest
 
 from pimax import config, results
 from pimax.chain import model as chain_model, step as chain_step
-from pimax.engine import api, checkpoint, plan as plan_mod, program, runs
+from pimax.engine import api, checkpoint, layout, plan as plan_mod, program, runs
 from tests import helpers, percohort, probe
 from tests.helpers import TOY, assert_trees_equal, cli_run, npz
 
@@ -32,8 +32,8 @@ def test_flat_learning_is_bitwise_the_per_cohort_step():
   bit for bit as the per-cohort step does."""
   exp = config.from_dict(FLAT)
   plan = plan_mod.make_plan(exp)
-  flat = runs.layout(plan, range(len(plan.cohorts)))
-  fp = runs.RunParams(**{k: jnp.asarray(v) for k, v in runs.run_params(plan, flat).items()})
+  flat = layout.layout(plan, range(len(plan.cohorts)))
+  fp = layout.RunParams(**{k: jnp.asarray(v) for k, v in layout.run_params(plan, flat).items()})
   rng = np.random.default_rng(0)
   sensors = jnp.asarray(rng.uniform(-1.2, 1.2, (T, flat.wheels)), jnp.float32)
   centre = jnp.asarray(rng.uniform(-4.5, 4.5, (T, flat.runs, 2)), jnp.float32)

@@ -26,7 +26,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from pimax import prng, rule
-from pimax.engine import finals as finals_mod, metrics, runs, sharding, simulator
+from pimax.engine import finals as finals_mod, layout, runs, sharding, simulator
 from pimax.engine.plan import Plan
 
 @jax.tree_util.register_dataclass
@@ -57,7 +57,7 @@ class Engine:
   sim: simulator.Simulator
   mesh: Any
   worlds: tuple  # per group: the simulator's World
-  flats: tuple  # per program: runs.Flat
+  flats: tuple  # per program: layout.Flat
   params: tuple  # per program: runs.RunParams (global arrays)
   seeds: tuple  # per cohort: (padded,) uint32 seeds (global arrays)
   init: Callable  # () -> State
@@ -92,9 +92,9 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
     raise ValueError(f"the plan is for {plan.devices} devices, the mesh has {mesh.size}")
   worlds = tuple(sim.build(plan, g, mesh, threads) for g in plan.groups)
   shard = sharding.runs_sharding(mesh)
-  flats = tuple(runs.layout(plan, _cohorts(plan, groups)) for groups in plan.programs)
+  flats = tuple(layout.layout(plan, _cohorts(plan, groups)) for groups in plan.programs)
   wirings = tuple(_wiring(plan, worlds, flat, groups) for flat, groups in zip(flats, plan.programs))
-  params = tuple(runs.RunParams(**{k: sharding.put_global(v, shard) for k, v in runs.run_params(plan, f).items()})
+  params = tuple(layout.RunParams(**{k: sharding.put_global(v, shard) for k, v in layout.run_params(plan, f).items()})
                  for f in flats)
   seeds = tuple(sharding.put_global(np.asarray([r.seed for r in c.padded_runs], np.uint32), shard)
                 for c in plan.cohorts)
@@ -142,7 +142,7 @@ def _slot_rows(plan: Plan, world, k: int) -> list[tuple[int, int, int]]:
   return out
 
 
-def _wiring(plan: Plan, worlds, flat: runs.Flat, groups) -> Wiring:
+def _wiring(plan: Plan, worlds, flat: layout.Flat, groups) -> Wiring:
   place = {pl.cohort: pl for pl in flat.places}
   wheel_lo = np.concatenate([[0], np.cumsum(2 * flat.run_robots)[:-1]])
   robot_lo = np.concatenate([[0], np.cumsum(flat.run_robots)[:-1]])
@@ -188,7 +188,7 @@ def _init(plan, sim, worlds, flats, wirings, models, params):
   return State(physics, tuple(states))
 
 
-def _make_chunk(plan: Plan, sim, worlds, flat: runs.Flat, wiring: Wiring):
+def _make_chunk(plan: Plan, sim, worlds, flat: layout.Flat, wiring: Wiring):
   exp = plan.exp
   m = exp.metrics
   mine = tuple(worlds[g] for g in wiring.groups)

@@ -16,8 +16,8 @@ of cohorts. Every number is computed as a cohort-by-cohort program would: the sa
 `rule.update` for each controller, the same PRNG derivation for each run (split the run's key
 into (key, act, noise), the act key into one key per controller), the same metric updates.
 
-`Flat` is the static layout (NumPy index maps, built once per program); `RunState` the arrays
-that change; `to_cohorts` / `from_cohorts` convert to and from one dict of arrays per cohort
+`layout.Flat` is the static layout (NumPy index maps, built once per program; `engine.layout`);
+`RunState` the arrays that change; `to_cohorts` / `from_cohorts` convert to and from one dict of arrays per cohort
 (the checkpoint's and the results' format).
 """
 
@@ -27,154 +27,12 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from pimax import config as cfg, maps, prng, rule, schedules
-from pimax.engine import metrics as M
+from pimax.engine import metrics
 from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block
-from pimax.engine.plan import Plan, sizes as _sizes
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class RunParams:
-  """The per-run values of a sweep (learning, sensor noise), one entry per flat run."""
-
-  schedule: jax.Array  # (N,) int32 index into config.SCHEDULES
-  eta0: jax.Array  # (N,) float32
-  eta_min: jax.Array  # (N,) float32
-  k0: jax.Array  # (N,) float32 (exact for k0 < 2^24)
-  floor: jax.Array  # (N,) float32
-  sensor_noise: jax.Array  # (N,) float32
-  seed: jax.Array  # (N,) uint32
-
-
-@dataclasses.dataclass(frozen=True)
-class Part:
-  """The controllers of one (control, bins): one batch of learners."""
-
-  control: str
-  bins: int
-  n_states: int  # S = A: bins (split) or bins^2 (combined)
-  run: np.ndarray  # (K,) flat run of each controller
-  slot: np.ndarray  # (K,) the controller's index within its run
-  first: np.ndarray  # (K,) index within this part of its run's controller 0
-  wheels: np.ndarray  # (K, 1) its wheel (split) or (K, 2) its robot's left and right wheels (combined)
-
-
-@dataclasses.dataclass(frozen=True)
-class CohortPlace:
-  """Where one cohort's local runs sit in the flat layout."""
-
-  cohort: int  # index into plan.cohorts
-  runs: int  # its runs on this device
-  run_lo: int  # its first flat run
-  robot_lo: int  # its first flat robot
-  part: int  # the part holding its controllers
-  ctrl_lo: int  # its first controller in that part
-  n_ctrl: int
-  robots: int
-
-
-@dataclasses.dataclass(frozen=True)
-class Flat:
-  """The static layout of one program's runs on one device."""
-
-  places: tuple  # CohortPlace per cohort of the program, in program order
-  parts: tuple  # Part
-  run_robots: np.ndarray  # (N,) robots of each run's chain
-  run_wheel_lo: np.ndarray  # (N,) first flat wheel of each run
-  run_centre: np.ndarray  # (N,) flat robot index of each run's centre robot (robot r // 2)
-  wheel_run: np.ndarray  # (W,) flat run of each wheel
-  wheel_index: np.ndarray  # (W,) the wheel's index within its run (0 .. 2r-1)
-  robot_run: np.ndarray  # (R,) flat run of each robot
-  command_order: np.ndarray  # (W,) the parts' wheel commands, concatenated, reordered into flat wheels
-  max_ctrl: int  # the most controllers of any run
-  max_wheels: int  # the most wheels of any run
-  noise: bool  # some run has sensor noise (else no noise is drawn)
-
-  @property
-  def runs(self) -> int:
-    return len(self.run_robots)
-
-  @property
-  def wheels(self) -> int:
-    return len(self.wheel_run)
-
-  @property
-  def robots(self) -> int:
-    return len(self.robot_run)
-
-
-def layout(plan: Plan, cohorts) -> Flat:
-  """The flat layout of ``cohorts`` (indices into plan.cohorts) on one device."""
-  places, part_keys, part_rows = [], [], []
-  run_robots, robot_run, wheel_run, wheel_index = [], [], [], []
-  n_run = n_robot = n_wheel = 0
-  wheel_lo = []
-  for c in cohorts:
-    spec = plan.cohorts[c]
-    n = spec.padded // plan.devices
-    key = (spec.control, spec.bins)
-    if key not in part_keys:
-      part_keys.append(key)
-      part_rows.append(dict(run=[], slot=[], first=[], wheels=[]))
-    k = part_keys.index(key)
-    rows = part_rows[k]
-    places.append(CohortPlace(cohort=c, runs=n, run_lo=n_run, robot_lo=n_robot, part=k, ctrl_lo=len(rows["run"]),
-                              n_ctrl=spec.n_ctrl, robots=spec.robots))
-    for j in range(n):
-      run = n_run + j
-      first = len(rows["run"])
-      w0 = n_wheel + 2 * spec.robots * j
-      for i in range(spec.n_ctrl):
-        rows["run"].append(run)
-        rows["slot"].append(i)
-        rows["first"].append(first)
-        rows["wheels"].append([w0 + i] if spec.control == "split" else [w0 + 2 * i, w0 + 2 * i + 1])
-      wheel_lo.append(w0)
-      run_robots.append(spec.robots)
-      robot_run += [run] * spec.robots
-      wheel_run += [run] * (2 * spec.robots)
-      wheel_index += list(range(2 * spec.robots))
-    n_run += n
-    n_robot += n * spec.robots
-    n_wheel += n * 2 * spec.robots
-  parts = []
-  for (control, bins), rows in zip(part_keys, part_rows):
-    parts.append(Part(control=control, bins=bins, n_states=bins if control == "split" else bins ** 2,
-                      run=np.asarray(rows["run"], np.int32), slot=np.asarray(rows["slot"], np.int32),
-                      first=np.asarray(rows["first"], np.int32), wheels=np.asarray(rows["wheels"], np.int32)))
-  # Each part commands the wheels of its controllers; concatenated, their order is the parts',
-  # and `command_order` puts every command on its wheel.
-  commanded = np.concatenate([p.wheels.reshape(-1) for p in parts])
-  order = np.empty(n_wheel, np.int32)
-  order[commanded] = np.arange(n_wheel)
-  run_robots = np.asarray(run_robots, np.int32)
-  robot_lo = np.concatenate([[0], np.cumsum(run_robots)[:-1]]).astype(np.int32)
-  noise = any(r.learning.sensor_noise > 0 for c in cohorts for r in plan.cohorts[c].runs)
-  return Flat(places=tuple(places), parts=tuple(parts), run_robots=run_robots,
-              run_wheel_lo=np.asarray(wheel_lo, np.int32), run_centre=robot_lo + run_robots // 2,
-              wheel_run=np.asarray(wheel_run, np.int32), wheel_index=np.asarray(wheel_index, np.int32),
-              robot_run=np.asarray(robot_run, np.int32), command_order=order,
-              max_ctrl=max(p.n_ctrl for p in places), max_wheels=2 * int(run_robots.max()), noise=noise)
-
-
-def run_params(plan: Plan, flat: Flat) -> dict:
-  """Host (NumPy) RunParams of every device's flat runs, device after device."""
-  runs = []
-  for d in range(plan.devices):
-    for place in flat.places:
-      spec = plan.cohorts[place.cohort]
-      runs += spec.padded_runs[d * place.runs:(d + 1) * place.runs]
-  col = lambda f, dtype: np.asarray([f(r) for r in runs], dtype)
-  return dict(schedule=col(lambda r: schedules.index(r.learning.schedule), np.int32),
-              eta0=col(lambda r: r.learning.eta0, np.float32),
-              eta_min=col(lambda r: r.learning.eta_min, np.float32),
-              k0=col(lambda r: r.learning.k0, np.float32),
-              floor=col(lambda r: r.learning.floor, np.float32),
-              sensor_noise=col(lambda r: r.learning.sensor_noise, np.float32),
-              seed=col(lambda r: r.seed, np.uint32))
+from pimax.engine.layout import Flat, Part, RunParams
+from pimax.engine.plan import sizes as _sizes
 
 
 @jax.tree_util.register_dataclass
@@ -210,31 +68,31 @@ def _sensor_states(part: Part, wheel_bins):
 def _wheel_commands(part: Part, a):
   """The part's actions (K,) -> the commands of the wheels it drives, (K * wheels per controller,)."""
   if part.control == "split":
-    return M.bin_centre(a, part.bins)
-  return M.bin_centre(jnp.stack(maps.split_index(a, part.bins), axis=-1).reshape(-1), part.bins)
+    return metrics.bin_centre(a, part.bins)
+  return metrics.bin_centre(jnp.stack(maps.split_index(a, part.bins), axis=-1).reshape(-1), part.bins)
 
 
 def init(flat: Flat, exp: cfg.Experiment, params: RunParams, sensors) -> RunState:
   """Fresh runs: uniform learners, the first sensor states from the worlds' first sensors (W,)."""
-  g, z = exp.metrics.coverage_grid, _sizes(exp)
+  grid, size = exp.metrics.coverage_grid, _sizes(exp)
   n = flat.runs
   wheel_bins = {}
   learner, s, pi_log = [], [], []
   for part in flat.parts:
     if part.bins not in wheel_bins:
-      wheel_bins[part.bins] = M.bin_index(sensors, part.bins)
+      wheel_bins[part.bins] = metrics.bin_index(sensors, part.bins)
     k = len(part.run)
     learner.append(jax.vmap(lambda _: rule.init(part.n_states, part.n_states))(jnp.arange(k)))
     s.append(_sensor_states(part, wheel_bins[part.bins]))
-    pi_log.append(jnp.full((k, z.logs), jnp.nan, jnp.float32))
+    pi_log.append(jnp.full((k, size.logs), jnp.nan, jnp.float32))
   return RunState(
       learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), key=jax.vmap(prng.key)(params.seed),
       t=jnp.zeros((n,), jnp.int32), failed_at=jnp.full((n,), -1, jnp.int32),
-      cov_counts=jnp.zeros((n, g * g), jnp.int32), cov_log=jnp.full((n, z.logs), jnp.nan, jnp.float32),
-      win_counts=jnp.zeros((n, g * g), jnp.int32), win_log=jnp.full((n, z.windows), jnp.nan, jnp.float32),
-      traj_head=jnp.full((n, z.head, 2), jnp.nan, jnp.float32),
-      traj_tail=jnp.full((n, z.tail, 2), jnp.nan, jnp.float32),
-      record=jnp.zeros((flat.robots, z.record, 2), jnp.uint8))
+      cov_counts=jnp.zeros((n, grid * grid), jnp.int32), cov_log=jnp.full((n, size.logs), jnp.nan, jnp.float32),
+      win_counts=jnp.zeros((n, grid * grid), jnp.int32), win_log=jnp.full((n, size.windows), jnp.nan, jnp.float32),
+      traj_head=jnp.full((n, size.head, 2), jnp.nan, jnp.float32),
+      traj_tail=jnp.full((n, size.tail, 2), jnp.nan, jnp.float32),
+      record=jnp.zeros((flat.robots, size.record, 2), jnp.uint8))
 
 
 def act(flat: Flat, st: RunState):
@@ -263,7 +121,7 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
   Returns (state, (sensors, actions per part)) and which runs are failed (N,): their worlds
   must freeze.
   """
-  m, steps, z = exp.metrics, exp.steps, _sizes(exp)
+  m, steps, size = exp.metrics, exp.steps, _sizes(exp)
   actions, key, k_noise = carry
   failed = (st.failed_at >= 0) | bad
   if flat.noise:
@@ -276,7 +134,7 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
   learner, s = [], []
   for part, l, s_now, a in zip(flat.parts, st.learner, st.s, actions):
     if part.bins not in wheel_bins:
-      wheel_bins[part.bins] = M.bin_index(sensors, part.bins)
+      wheel_bins[part.bins] = metrics.bin_index(sensors, part.bins)
     s_next = _sensor_states(part, wheel_bins[part.bins])
     live = ~failed[part.run]
     if exp.learning.frozen:
@@ -291,16 +149,16 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
     s.append(jnp.where(live, s_next, s_now))
   t = st.t
   live_run = jnp.where(failed, 0, 1).astype(jnp.int32)
-  cell = jax.vmap(lambda p: M.coverage_cell(p, _arena_side(exp), m.coverage_grid))(centre)
-  tail_start = steps - z.tail * m.traj_every
-  rec_start = steps - z.record
+  cell = jax.vmap(lambda p: metrics.coverage_cell(p, _arena_side(exp), m.coverage_grid))(centre)
+  tail_start = steps - size.tail * m.traj_every
+  rec_start = steps - size.record
   head_i = t // m.traj_every
-  in_head = (t % m.traj_every == 0) & (head_i < z.head) & ~failed
+  in_head = (t % m.traj_every == 0) & (head_i < size.head) & ~failed
   tail_i = (t - tail_start) // m.traj_every
   in_tail = (t >= tail_start) & ((t - tail_start) % m.traj_every == 0) & ~failed
   rec_i = (t - rec_start)[flat.robot_run]
   in_rec = ((t >= rec_start) & ~failed)[flat.robot_run]
-  rec_row = M.bin_index(sensors, m.record_bins).astype(jnp.uint8).reshape(flat.robots, 2)
+  rec_row = metrics.bin_index(sensors, m.record_bins).astype(jnp.uint8).reshape(flat.robots, 2)
 
   def put(buf, i, row, ok):
     i = jnp.clip(i, 0, buf.shape[0] - 1)
@@ -325,7 +183,7 @@ def _arena_side(exp: cfg.Experiment) -> float:
 def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
   """The end of a log interval: intrinsic PI and coverage entropy; windows close here (the
   config checks coverage_window % log_every == 0)."""
-  m, z = exp.metrics, _sizes(exp)
+  m, size = exp.metrics, _sizes(exp)
   li = st.t // m.log_every - 1
   ok = st.failed_at < 0
   pi_log = []
@@ -333,11 +191,11 @@ def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
     pi = blocked(rule.intrinsic_pi, rule_block(part.n_states))(learner)
     r = part.run
     pi_log.append(jax.vmap(lambda row, i, v: row.at[i].set(v))(log_k, li[r], jnp.where(ok[r], pi, jnp.nan)))
-  entropy = blocked(M.entropy_of_counts, RUN_BLOCK)
+  entropy = blocked(metrics.entropy_of_counts, RUN_BLOCK)
   h_cov = entropy(st.cov_counts)
   cov_log = jax.vmap(lambda row, i, v: row.at[i].set(v))(st.cov_log, li, jnp.where(ok, h_cov, jnp.nan))
   end = (st.t % m.coverage_window) == 0
-  wi = jnp.clip(st.t // m.coverage_window - 1, 0, z.windows - 1)
+  wi = jnp.clip(st.t // m.coverage_window - 1, 0, size.windows - 1)
   h = entropy(st.win_counts)
   win_log = jax.vmap(lambda row, i, v, e: row.at[i].set(jnp.where(e, v, row[i])))(st.win_log, wi, h, end & ok)
   return st.replace(pi_log=tuple(pi_log), cov_log=cov_log, win_log=win_log,

@@ -107,7 +107,7 @@ def _init_data(world: World, model):
   """Fresh worlds for this device: (local_batch,) batched mjx.Data after one forward pass."""
   from mujoco import mjx
   d0 = world.data0
-  return jax.vmap(lambda mm, _: mjx.forward(mm, d0), in_axes=(world.model_axes, 0))(
+  return jax.vmap(lambda mx, _: mjx.forward(mx, d0), in_axes=(world.model_axes, 0))(
       model, jnp.arange(world.local_batch))
 
 
@@ -121,8 +121,8 @@ def _chain_states(world: World, model, data) -> list:
   """Per slot, (W, n_k) the integration state of each world's chain in that slot."""
   from mujoco import mjx
   from pimax.chain import step as chain_step
-  mm0 = jax.tree.map(lambda x, a: x if a is None else x[0], model, world.model_axes)
-  full = jax.vmap(lambda d: mjx.get_state(mm0, d, chain_step.STATE_SPEC))(data)
+  mx0 = jax.tree.map(lambda x, a: x if a is None else x[0], model, world.model_axes)
+  full = jax.vmap(lambda d: mjx.get_state(mx0, d, chain_step.STATE_SPEC))(data)
   return [full[:, m] for m in world.state_maps]
 
 
@@ -130,12 +130,12 @@ def _from_chain_states(world: World, model, states: list):
   """Worlds (W,) from per-slot chain states (each (W, n_k)); the inverse of `chain_states`."""
   from mujoco import mjx
   from pimax.chain import step as chain_step
-  mm0 = jax.tree.map(lambda x, a: x if a is None else x[0], model, world.model_axes)
+  mx0 = jax.tree.map(lambda x, a: x if a is None else x[0], model, world.model_axes)
   d0 = world.data0
   full = jnp.zeros((states[0].shape[0], world.state_size), states[0].dtype)
   for m, s in zip(world.state_maps, states):
     full = full.at[:, m].set(s)
-  return jax.vmap(lambda s: mjx.set_state(mm0, d0, s, chain_step.STATE_SPEC))(full)
+  return jax.vmap(lambda s: mjx.set_state(mx0, d0, s, chain_step.STATE_SPEC))(full)
 
 
 # --------------------------------------------------------------------- the simulator

@@ -46,30 +46,30 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
   out = pathlib.Path(out)
   seeded = seeded or {}
   rows = []
-  for c, a, fin, ys in zip(cohorts, saved, finals, streams):
+  for c, arr, fin, ys in zip(cohorts, saved, finals, streams):
     i = c.index
     plug, mm, null, mm_null = (np.array(x, dtype=np.float64) for x in (fin.plug, fin.mm, fin.null, fin.mm_null))
-    failed = a["failed_at"] >= 0
+    failed = arr["failed_at"] >= 0
     for x in (plug, mm, null, mm_null):
       x[failed] = np.nan
     arrays = dict(
         run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
-        log_step=np.arange(1, a["pi_log"].shape[1] + 1) * exp.metrics.log_every,
-        intrinsic_pi=a["pi_log"], coverage_entropy=a["cov_log"], windowed_coverage=a["win_log"],
-        traj_head=a["traj_head"], traj_tail=a["traj_tail"], recorded_pi=plug, recorded_pi_mm=mm,
+        log_step=np.arange(1, arr["pi_log"].shape[1] + 1) * exp.metrics.log_every,
+        intrinsic_pi=arr["pi_log"], coverage_entropy=arr["cov_log"], windowed_coverage=arr["win_log"],
+        traj_head=arr["traj_head"], traj_tail=arr["traj_tail"], recorded_pi=plug, recorded_pi_mm=mm,
         recorded_pi_null=null, recorded_pi_mm_null=mm_null,
-        coverage_counts=a["cov_counts"], failed_at=a["failed_at"], **a["learner"])
+        coverage_counts=arr["cov_counts"], failed_at=arr["failed_at"], **arr["learner"])
     if ys is not None:
       arrays.update(sensors=ys[0], actions=ys[1], positions=ys[2])
     if writer:
       _atomic(out / f"cohort_{i}.npz", lambda path, arrays=arrays: _savez(path, arrays))
     for j, run in enumerate(c.runs):
-      pi, win = a["pi_log"][j], a["win_log"][j]
+      pi, win = arr["pi_log"][j], arr["win_log"][j]
       # (shifts,): the mean over robots of each shift's null
       nulls, mm_nulls = (x[j].astype(np.float64).mean(0) if x.shape[-1] else np.full(1, np.nan) for x in (null, mm_null))
       row = dict(run=run.index, cohort=i, label=c.label, robots=run.robots, control=run.control, bins=run.bins,
                  seed=run.seed, **_row_values(exp, run),
-                 status="failed" if failed[j] else "ok", failed_at=int(a["failed_at"][j]) if failed[j] else "",
+                 status="failed" if failed[j] else "ok", failed_at=int(arr["failed_at"][j]) if failed[j] else "",
                  intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed[j] else float("nan"),
                  intrinsic_pi_bound=c.bound,
                  recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
@@ -77,11 +77,11 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
                  recorded_pi_null_sd=float(np.std(nulls, ddof=1)) if len(nulls) > 1 else float("nan"),
                  recorded_pi_mm_null=float(np.mean(mm_nulls)),
                  recorded_pi_mm_null_sd=float(np.std(mm_nulls, ddof=1)) if len(mm_nulls) > 1 else float("nan"),
-                 coverage_entropy_final=float(a["cov_log"][j][-1]),
+                 coverage_entropy_final=float(arr["cov_log"][j][-1]),
                  windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"))
       if i in seeded:  # combined-from-split: how far the policy moved, PI before
         row["l2_from_seed"] = float(np.mean(np.linalg.norm(
-            (a["learner"]["alpha"][j] - seeded[i]["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
+            (arr["learner"]["alpha"][j] - seeded[i]["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
         row["intrinsic_pi_seed"] = float(np.mean(seeded[i]["intrinsic_pi"][j]))
       rows.append(row)
   if writer:
