@@ -78,9 +78,9 @@ def test_mjx_one_world_computes_the_runs_of_a_batch_per_chain_length(mjx_by_fuse
     assert off.max() <= 1 and (off > 0).mean() < 0.01, c
     np.testing.assert_allclose(a["pi_log"], b["pi_log"], atol=1e-5)
     np.testing.assert_allclose(a["learner"]["alpha"], b["learner"]["alpha"], atol=1e-6)
-    np.testing.assert_array_equal(ref_streams[c][1], streams[c][1])  # actions
-    np.testing.assert_allclose(ref_streams[c][2], streams[c][2], atol=1e-3)  # robot positions
-  assert np.ptp(ref_streams[0][2][..., 0]) > 0.01  # the robots moved
+    np.testing.assert_array_equal(ref_streams[c].actions, streams[c].actions)  # actions
+    np.testing.assert_allclose(ref_streams[c].positions, streams[c].positions, atol=1e-3)  # robot positions
+  assert np.ptp(ref_streams[0].positions[..., 0]) > 0.01  # the robots moved
 
 
 @pytest.mark.slow

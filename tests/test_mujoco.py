@@ -42,7 +42,8 @@ def test_flat_learning_is_bitwise_the_per_cohort_step():
   def flat_step(st, x):
     s, c, b, k = x
     cmd, carry = runs.act(flat, st)
-    st, (_, actions), _ = runs.learn(flat, exp, fp, st, s, c, b, carry)
+    st, ys, _ = runs.learn(flat, exp, fp, st, s, c, b, carry)
+    actions = ys.actions
     st = jax.lax.cond((k + 1) % LOG == 0, lambda q: runs.log(flat, exp, q), lambda q: q, st)
     return st, (cmd, actions)
 
@@ -95,7 +96,7 @@ def test_the_engine_steps_exactly_a_serial_mj_step_loop():
   """The actions the engine drew, replayed as wheel commands on a plain MjData stepped by
   mj_step: every sensor value and position the engine recorded, bit for bit (as float32)."""
   saved, streams = _run(_engine(control=["split"], metrics=dict(TOY["metrics"], streams=True), steps=200))
-  sens, actions, positions = (np.asarray(x) for x in streams[0])
+  sens, actions, positions = (np.asarray(x) for x in (streams[0].sensors, streams[0].actions, streams[0].positions))
   p = config.resolved_params(())
   m = chain_model.build(1, p)
   # The commands as the engine computes them from the actions: the bin centres in float32, by
@@ -172,9 +173,10 @@ def test_sensor_noise_is_drawn_where_its_sd_is_positive_only(tmp_path):
   kw = dict(control=["split"], seeds=1, metrics=dict(TOY["metrics"], streams=True), steps=200)
   _, noisy = _run(_engine(sensor_noise=[0.0, 0.1], **kw))
   _, clean = _run(_engine(**kw))
-  np.testing.assert_array_equal(noisy[0][0][0], clean[0][0][0])
-  diff = np.abs(noisy[0][0][1, 0] - clean[0][0][0, 0])
-  assert 0.01 < diff.mean() < 0.3 and np.abs(noisy[0][0]).max() <= 1.0
+  noisy, clean = noisy[0].sensors, clean[0].sensors
+  np.testing.assert_array_equal(noisy[0], clean[0])
+  diff = np.abs(noisy[1, 0] - clean[0, 0])
+  assert 0.01 < diff.mean() < 0.3 and np.abs(noisy).max() <= 1.0
 
 
 def test_keep_period_keeps_the_branch_points(tmp_path):

@@ -72,7 +72,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
       for i, y in enumerate(ys):
         if y is not None:
           new = sharding.host(y, plan.cohorts[i].size)
-          streams[i] = new if streams[i] is None else tuple(np.concatenate([a, b], 1) for a, b in zip(streams[i], new))
+          streams[i] = new if streams[i] is None else jax.tree.map(lambda a, b: np.concatenate([a, b], 1), streams[i], new)
       step += exp.chunk
       if t_warm is None:
         # Rates and the ETA count from the end of the first chunk, which includes compilation:

@@ -202,12 +202,12 @@ def _make_chunk(plan: Plan, sim, worlds, flat: layout.Flat, wiring: Wiring):
     sensors = jnp.concatenate([o.sensors.reshape(-1) for o in out])[wiring.sensors]
     positions = jnp.concatenate([o.positions.reshape(-1, 2) for o in out])[wiring.positions]
     bad_run = jnp.concatenate([o.bad for o in out])[wiring.run_world]
-    st, (noisy, actions), failed = runs.learn(flat, exp, params, st, sensors, positions[flat.run_centre], bad_run,
+    st, ys, failed = runs.learn(flat, exp, params, st, sensors, positions[flat.run_centre], bad_run,
                                               carry)
     # A world that went bad stays at its last good state, with every run in it.
     frozen = jnp.zeros((wiring.worlds,), bool).at[wiring.run_world].max(failed)
     datas = tuple(sim.freeze(w, f, o.data, d) for w, f, o, d in zip(mine, split(frozen), out, datas))
-    return datas, st, (noisy, actions, positions)
+    return datas, st, dataclasses.replace(ys, positions=positions)
 
   def interval(models, params, datas, st):
     def body(carry, _):

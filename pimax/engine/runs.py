@@ -24,6 +24,7 @@ into (key, act, noise), the act key into one key per controller), the same metri
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -113,13 +114,25 @@ def act(flat: Flat, st: RunState):
   return jnp.concatenate(commands)[flat.command_order], (tuple(actions), key, k_noise)
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Streams:
+  """What an analysis run records of every step: per step of the program (flat: sensors (W,),
+  actions per part (K,), positions (R, 2)), or per cohort (`streams_to_cohorts`: sensors
+  (runs, T, 2r), actions (runs, T, C), positions (runs, T, r, 2), every robot, metres)."""
+
+  sensors: Any  # the noisy wheel sensors the controllers saw
+  actions: Any
+  positions: Any  # None where `learn` returns it: the program adds the robots' positions
+
+
 def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sensors, centre, bad, carry):
   """Everything after the physics: failure, learning, metrics. ``sensors`` (W,) are the wheel
   sensors, ``centre`` (N, 2) each run's centre robot's planar position, ``bad`` (N,) whether
   the run's world went bad this step.
 
-  Returns (state, (sensors, actions per part)) and which runs are failed (N,): their worlds
-  must freeze.
+  Returns (state, `Streams` of this step without positions, which runs are failed (N,): their
+  worlds must freeze).
   """
   m, steps, size = exp.metrics, exp.steps, _sizes(exp)
   actions, key, k_noise = carry
@@ -173,7 +186,7 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
       traj_tail=jax.vmap(put)(st.traj_tail, tail_i, centre, in_tail),
       record=jax.vmap(put)(st.record, rec_i, rec_row, in_rec),
   )
-  return new, (sensors, tuple(actions)), failed
+  return new, Streams(sensors=sensors, actions=tuple(actions), positions=None), failed
 
 
 def _arena_side(exp: cfg.Experiment) -> float:
@@ -244,16 +257,14 @@ def from_cohorts(flat: Flat, cohorts: list[dict]) -> RunState:
                   **{k: cat(k) for k in run_keys})
 
 
-def streams_to_cohorts(flat: Flat, ys) -> list[tuple]:
-  """A chunk's per-step outputs (steps leading: sensors (T, W), actions per part (T, K),
-  positions (T, R, 2)) -> per cohort (sensors (runs, T, 2r), actions (runs, T, C),
-  positions (runs, T, r, 2))."""
-  sensors, actions, positions = ys
+def streams_to_cohorts(flat: Flat, ys: Streams) -> list[Streams]:
+  """A chunk's flat `Streams` (steps leading) -> per cohort its `Streams` (runs leading)."""
+  sensors, actions, positions = ys.sensors, ys.actions, ys.positions
   out = []
   for pl in flat.places:
     w0 = int(flat.run_wheel_lo[pl.run_lo])
     sens = sensors[:, w0:w0 + pl.runs * 2 * pl.robots].reshape(-1, pl.runs, 2 * pl.robots)
     act = actions[pl.part][:, pl.ctrl_lo:pl.ctrl_lo + pl.runs * pl.n_ctrl].reshape(-1, pl.runs, pl.n_ctrl)
     pos = positions[:, pl.robot_lo:pl.robot_lo + pl.runs * pl.robots].reshape(-1, pl.runs, pl.robots, 2)
-    out.append(tuple(jnp.moveaxis(x, 0, 1) for x in (sens, act, pos)))
+    out.append(Streams(*(jnp.moveaxis(x, 0, 1) for x in (sens, act, pos))))
   return out

@@ -28,8 +28,13 @@ class CohortInfo:
   runs: tuple  # config.Run, in run order
 
   @property
+  def key(self) -> tuple:
+    """(robots, control, bins): the configuration, as `config.Run.cohort_key` names it."""
+    return (self.robots, self.control, self.bins)
+
+  @property
   def label(self) -> str:
-    return cfg.label(self.robots, self.control, self.bins)
+    return cfg.label(*self.key)
 
   @property
   def n_ctrl(self) -> int:

@@ -150,7 +150,7 @@ def join(first: Results, *others: Results) -> Results:
     if diff:
       raise NotResults(f"{o.dir} cannot join {first.dir}: they differ in {', '.join(diff)}; only "
                        f"{', '.join(JOINABLE)} may differ")
-  keys = [(c.spec.robots, c.spec.control, c.spec.bins) for r in parts for c in r.cohorts]
+  keys = [c.spec.key for r in parts for c in r.cohorts]
   twice = sorted({k for k in keys if keys.count(k) > 1})
   if twice:
     raise NotResults(f"{', '.join(cfg.label(*k) for k in twice)}: in more than one of "

@@ -60,7 +60,7 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
         recorded_pi_null=null, recorded_pi_mm_null=mm_null,
         coverage_counts=arr["cov_counts"], failed_at=arr["failed_at"], **arr["learner"])
     if ys is not None:
-      arrays.update(sensors=ys[0], actions=ys[1], positions=ys[2])
+      arrays.update(sensors=ys.sensors, actions=ys.actions, positions=ys.positions)
     if writer:
       _atomic(out / f"cohort_{i}.npz", lambda path, arrays=arrays: _savez(path, arrays))
     for j, run in enumerate(c.runs):
