@@ -38,8 +38,15 @@ def npz(path) -> dict:
 
 
 def assert_trees_equal(a, b, path=""):
-  """Bit for bit (NaN equal to NaN), through nested dicts."""
-  if isinstance(a, dict):
+  """Bit for bit (NaN equal to NaN), through nested dicts, sequences and dataclasses."""
+  import dataclasses
+  if dataclasses.is_dataclass(a):
+    assert type(a) is type(b), path
+    for f in dataclasses.fields(a):
+      assert_trees_equal(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+  elif a is None or b is None:
+    assert a is None and b is None, path
+  elif isinstance(a, dict):
     assert set(a) == set(b), path
     for k in a:
       assert_trees_equal(a[k], b[k], f"{path}/{k}")
