@@ -50,6 +50,31 @@ def test_toy_run_writes_every_result(toy):
   assert phases["checkpoints_s"] < phases["run_s"] and phases["run_s"] >= seg["wall_s"], (phases, seg)
 
 
+
+def test_toy_summary_is_what_its_arrays_and_its_record_say(toy):
+  """Every number of summary.csv recomputed from the arrays it came from: the final intrinsic PI
+  and coverage from the cohort arrays, the recorded PI from the checkpoint's record by the
+  tests' own estimator (Counter and fsum, not the engine's)."""
+  from tests.test_metrics import _reference_pi
+  _, out = toy
+  res = results.load(out)
+  step, saved = checkpoint.restore_host(out)
+  assert step == 400
+  record_bins = res.exp.metrics.record_bins
+  for c in res.cohorts:
+    z = c.arrays()
+    record = np.asarray(saved[c.index]["record"])[:c.spec.size]
+    for j, row in enumerate(c.rows):
+      assert row["intrinsic_pi_final"] == pytest.approx(float(np.nanmean(z["intrinsic_pi"][j, -1])), rel=1e-6)
+      counts = z["coverage_counts"][j]
+      p = counts[counts > 0] / counts.sum()
+      assert row["coverage_entropy_final"] == pytest.approx(float(-(p * np.log2(p)).sum()), abs=1e-5)
+      joint = record[j, :, 0::2].astype(int) + record_bins * record[j, :, 1::2].astype(int)
+      want = [_reference_pi(joint[:, r], record_bins ** 2) for r in range(c.spec.robots)]
+      np.testing.assert_allclose(z["recorded_pi"][j], want, atol=1e-9)
+      assert row["recorded_pi"] == pytest.approx(float(np.mean(want)), abs=1e-9)
+
+
 def test_resume_continues_bit_exactly(toy, tmp_path):
   _, ref = toy
   part = tmp_path / "part"

@@ -231,3 +231,39 @@ def test_the_unrolled_threefry_gives_jaxs_threefry_bits():
   assert_trees_equal(ours, theirs)
   np.testing.assert_array_equal(jax.random.key_data(prng.wrap(jax.random.key_data(jax.random.key(5)))),
                                 jax.random.key_data(jax.random.key(5)))
+
+
+
+@pytest.mark.slow
+def test_a_branch_from_an_mjx_parent_into_a_c_child(tmp_path):
+  """The other way: an MJX parent's float32 chain states become the C child's float64 rows
+  (as uint32 word pairs), value for value; the learners and keys bit for bit."""
+  small = dict(TOY, control=["split"], steps=100, chunk=100, checkpoint_every=100,
+               metrics=dict(TOY["metrics"], log_every=100, record_window=100, coverage_window=100, traj_head=100,
+                            traj_tail=100))
+  parent = tmp_path / "mjx"
+  api.run(config.from_dict(dict(small, simulator="mjx")), parent, quiet=True)
+  child = config.from_dict(dict(small, simulator="mujoco", init=dict(parent=str(parent))))
+  engine = program.build(api.make_plan(child))
+  from pimax.engine import branch
+  saved, info, _ = branch.seed(engine)
+  ref = checkpoint.restore_host(parent)[1][0]
+  assert ref["physics"].dtype == np.float32 and info["step"] == 100
+  assert_trees_equal(jax.tree.map(lambda x: np.asarray(x)[:2], saved[0]["learner"]), ref["learner"])
+  np.testing.assert_array_equal(np.asarray(saved[0]["key"])[:2], ref["key"])
+  rows = np.ascontiguousarray(np.asarray(saved[0]["physics"])[:2]).view(np.float64)
+  np.testing.assert_array_equal(rows, ref["physics"].astype(np.float64))
+  assert np.abs(rows).max() > 0  # the parent's chains had moved
+
+@pytest.mark.parametrize("dtype", ["uint8", "uint16", "uint32", "uint64"])
+def test_the_unrolled_threefry_gives_jaxs_bits_at_every_width(dtype):
+  """random_bits at 8, 16 and 64 bits too (64 under x64, scoped to this test)."""
+  from pimax import prng
+  import contextlib
+  ctx = jax.enable_x64(True) if dtype == "uint64" else contextlib.nullcontext()
+  with ctx:
+    for seed in (0, 3, 2**31 + 5):
+      ours = jax.random.bits(prng.key(seed), (5, 7), dtype=jnp.dtype(dtype))
+      theirs = jax.random.bits(jax.random.key(seed), (5, 7), dtype=jnp.dtype(dtype))
+      assert ours.dtype == np.dtype(dtype)
+      np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))

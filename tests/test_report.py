@@ -188,6 +188,22 @@ def test_figures_plot_the_data_they_are_given(tmp_path, monkeypatch):
       pytest.approx([0.05] * 4)
 
 
+def test_the_seeds_figures_draw_the_runs_and_the_ci_of_their_mean(tmp_path, monkeypatch):
+  drawn = []
+  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  pi = np.random.default_rng(9).normal(1.9, 0.05, 64)
+  rows = [dict(intrinsic_pi_final=float(v)) for v in pi] + [dict(intrinsic_pi_final="")]  # a failed run: no value
+  figures.seeds(tmp_path / "h.png", tmp_path / "c.png", rows)
+  hist, ci = drawn
+  assert sum(p.get_height() for p in hist.axes[0].patches) == 64
+  assert hist.axes[0].get_legend().get_texts()[0].get_text() == "64 seeds"
+  line = ci.axes[0].get_lines()[0]
+  ns = line.get_xdata()
+  assert ns[0] == 4 and ns[-1] == 64
+  from pimax.report import stats
+  np.testing.assert_allclose(line.get_ydata(), [stats.mean_ci(pi[:n])[1] for n in ns])
+
+
 def test_report_writes_the_table_findings_and_figures(tmp_path):
   res = _synthetic(tmp_path / "f")
   made = report.report(res.dir)

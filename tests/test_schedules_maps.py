@@ -80,7 +80,12 @@ def test_upscale_splits_cells():
   np.testing.assert_allclose(up.alpha.sum(-1), 1, rtol=1e-6)
   np.testing.assert_allclose(up.delta.sum(-1), 1, rtol=1e-6)
   np.testing.assert_allclose(up.p.sum(), 1, rtol=1e-6)
-  assert int(up.n_sa[5, 4]) == int(st.n_sa[2, 2])
+  # p and each delta row: every cell's mass split evenly over its two halves, value for value.
+  half = np.arange(6) // 2
+  np.testing.assert_allclose(up.p, np.asarray(st.p)[half] / 2, rtol=1e-6)
+  np.testing.assert_allclose(up.delta, np.asarray(st.delta)[np.ix_(half, half, half)] / 2, rtol=1e-6)
+  np.testing.assert_array_equal(up.n_sa, np.asarray(st.n_sa)[np.ix_(half, half)])  # counts carry over
+  assert int(up.n) == int(st.n)
 
 
 def test_eta_picks_each_schedule_bit_for_bit_under_vmap():

@@ -14,6 +14,11 @@ def test_worlds_are_stochastic_tensors():
   for w in (tabular.identity(4), tabular.noisy_identity(4, 0.2), tabular.lag(4, 0.5)):
     assert w.shape == (4, 4, 4)
     np.testing.assert_allclose(w.sum(-1), 1.0)
+  # Entry by entry: s' = a (identity); s' = a with 0.8, each other state 0.2 / 3 (noisy), whatever s.
+  for s in range(4):
+    np.testing.assert_array_equal(tabular.identity(4)[s], np.eye(4))
+    np.testing.assert_allclose(tabular.noisy_identity(4, 0.2)[s], np.where(np.eye(4) == 1, 0.8, 0.2 / 3))
+  assert set(np.unique(tabular.lag(4, 0.5))) == {0.0, 1.0}  # deterministic
 
 
 def test_lag_world_moves_part_way():
