@@ -68,16 +68,7 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
         raise cfg.ConfigError(f"--from {pdir}: bins={run.bins} from bins={run.bins // 2}: bin upscaling seeds split "
                               f"controllers only (control={run.control!r})")
       psv = jax.tree.map(lambda x: x[pj], psaved[pc])
-      learner = psv["learner"]
-      s = psv["s"]
-      if exp.init.combine_split:
-        split = rule.LearnerState(**learner)
-        pick = lambda sl: jax.tree.map(lambda x: x[sl], split)
-        learner = {k: np.asarray(v) for k, v in
-                   dataclasses.asdict(combine(pick(slice(0, None, 2)), pick(slice(1, None, 2)))).items()}
-        s = maps.joint_index(s[0::2], s[1::2], run.bins)
-      elif up:
-        learner = {k: np.asarray(v) for k, v in dataclasses.asdict(upscale(rule.LearnerState(**learner))).items()}
+      learner, s = _learner_from(psv, exp.init.combine_split, up, run.bins, combine, upscale)
       for k in sv["learner"]:
         sv["learner"][k][j] = learner[k]
       sv["key"][j] = psv["key"]
@@ -99,6 +90,20 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
       seeded[c.index] = dict(alpha=sv["learner"]["alpha"][:c.size], intrinsic_pi=np.asarray(pi)[:c.size])
   return (program.put_saveable(engine, init), dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics),
           seeded)
+
+
+def _learner_from(psv: dict, combine_split: bool, up: bool, bins: int, combine, upscale) -> tuple[dict, np.ndarray]:
+  """(learner arrays, sensor states) a child run takes from its parent's saved run ``psv``: as
+  they are, the product of its split pairs (``combine_split``), or upscaled (``up``)."""
+  learner, s = psv["learner"], psv["s"]
+  if combine_split:
+    split = rule.LearnerState(**learner)
+    pick = lambda sl: jax.tree.map(lambda x: x[sl], split)
+    product = combine(pick(slice(0, None, 2)), pick(slice(1, None, 2)))
+    return {k: np.asarray(v) for k, v in dataclasses.asdict(product).items()}, maps.joint_index(s[0::2], s[1::2], bins)
+  if up:
+    return {k: np.asarray(v) for k, v in dataclasses.asdict(upscale(rule.LearnerState(**learner))).items()}, s
+  return learner, s
 
 
 def _describe(run: plan_mod.RunSpec, swept: list) -> str:

@@ -63,27 +63,8 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
       arrays.update(sensors=ys.sensors, actions=ys.actions, positions=ys.positions)
     if writer:
       _atomic(out / f"cohort_{i}.npz", lambda path, arrays=arrays: _savez(path, arrays))
-    for j, run in enumerate(c.runs):
-      pi, win = arr["pi_log"][j], arr["win_log"][j]
-      # (shifts,): the mean over robots of each shift's null
-      nulls, mm_nulls = (x[j].astype(np.float64).mean(0) if x.shape[-1] else np.full(1, np.nan) for x in (null, mm_null))
-      row = dict(run=run.index, cohort=i, label=c.label, robots=run.robots, control=run.control, bins=run.bins,
-                 seed=run.seed, **_row_values(exp, run),
-                 status="failed" if failed[j] else "ok", failed_at=int(arr["failed_at"][j]) if failed[j] else "",
-                 intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed[j] else float("nan"),
-                 intrinsic_pi_bound=c.bound,
-                 recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
-                 recorded_pi_null=float(np.mean(nulls)),
-                 recorded_pi_null_sd=float(np.std(nulls, ddof=1)) if len(nulls) > 1 else float("nan"),
-                 recorded_pi_mm_null=float(np.mean(mm_nulls)),
-                 recorded_pi_mm_null_sd=float(np.std(mm_nulls, ddof=1)) if len(mm_nulls) > 1 else float("nan"),
-                 coverage_entropy_final=float(arr["cov_log"][j][-1]),
-                 windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"))
-      if i in seeded:  # combined-from-split: how far the policy moved, PI before
-        row["l2_from_seed"] = float(np.mean(np.linalg.norm(
-            (arr["learner"]["alpha"][j] - seeded[i]["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
-        row["intrinsic_pi_seed"] = float(np.mean(seeded[i]["intrinsic_pi"][j]))
-      rows.append(row)
+    rows += [_row(exp, c, j, run, arr, plug, mm, null, mm_null, failed[j], seeded.get(i))
+             for j, run in enumerate(c.runs)]
   if writer:
     keys = list(dict.fromkeys(k for r in rows for k in r))
 
@@ -94,6 +75,31 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
         w.writerows(sorted(rows, key=lambda r: r["run"]))
     _atomic(out / "summary.csv", summary)  # last: a directory with summary.csv is complete
   return rows
+
+
+def _row(exp: cfg.Experiment, c, j: int, run: cfg.Run, arr: dict, plug, mm, null, mm_null, failed: bool,
+         seeded: dict | None) -> dict:
+  """Run j of cohort c's summary row from its cohort's arrays (``seeded``: its cohort's seeded
+  policies, for a combined-from-split branch)."""
+  pi, win = arr["pi_log"][j], arr["win_log"][j]
+  # (shifts,): the mean over robots of each shift's null
+  nulls, mm_nulls = (x[j].astype(np.float64).mean(0) if x.shape[-1] else np.full(1, np.nan) for x in (null, mm_null))
+  sd = lambda x: float(np.std(x, ddof=1)) if len(x) > 1 else float("nan")
+  row = dict(run=run.index, cohort=c.index, label=c.label, robots=run.robots, control=run.control, bins=run.bins,
+             seed=run.seed, **_row_values(exp, run),
+             status="failed" if failed else "ok", failed_at=int(arr["failed_at"][j]) if failed else "",
+             intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed else float("nan"),
+             intrinsic_pi_bound=c.bound,
+             recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
+             recorded_pi_null=float(np.mean(nulls)), recorded_pi_null_sd=sd(nulls),
+             recorded_pi_mm_null=float(np.mean(mm_nulls)), recorded_pi_mm_null_sd=sd(mm_nulls),
+             coverage_entropy_final=float(arr["cov_log"][j][-1]),
+             windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"))
+  if seeded is not None:  # combined-from-split: how far the policy moved, PI before
+    row["l2_from_seed"] = float(np.mean(np.linalg.norm(
+        (arr["learner"]["alpha"][j] - seeded["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
+    row["intrinsic_pi_seed"] = float(np.mean(seeded["intrinsic_pi"][j]))
+  return row
 
 
 def _savez(path: pathlib.Path, arrays: dict) -> None:
