@@ -140,6 +140,19 @@ def _migrate(args) -> int:
   return 0
 
 
+def _optimum(args) -> int:
+  for name, value, low in (("--starts", args.starts, 1), ("--max-steps", args.max_steps, 1)):
+    if value < low:
+      raise CliError(f"{name} {value}: must be an integer >= {low}")
+  if args.tol <= 0:
+    raise CliError(f"--tol {args.tol}: must be > 0")
+  from pimax import optimum
+  out = optimum.run(args.paths, args.out, args.like, quiet=args.quiet, starts=args.starts, max_steps=args.max_steps,
+                    tol=args.tol)
+  print(f"wrote {out}/optimum.csv, optimum.json, optimum_starts.npz and figures")
+  return 0
+
+
 def _tabular(args) -> int:
   for name, value, low in (("--n", args.n, 2), ("--steps", args.steps, 1), ("--seeds", args.seeds, 1),
                            ("--log-every", args.log_every, 1)):
@@ -151,7 +164,7 @@ def _tabular(args) -> int:
   return 0
 
 
-_COMMANDS = {"run": _run, "resume": _resume, "analyze": _analyze, "report": _report, "animate": _animate, "slim": _slim, "migrate": _migrate, "tabular": _tabular}
+_COMMANDS = {"run": _run, "resume": _resume, "analyze": _analyze, "report": _report, "animate": _animate, "slim": _slim, "migrate": _migrate, "optimum": _optimum, "tabular": _tabular}
 
 
 def check_threads(threads: int | None) -> None:

@@ -104,6 +104,19 @@ def _results_commands(sub, fmt) -> None:
                        formatter_class=fmt)
   mig.add_argument("dirs", type=pathlib.Path, nargs="+", metavar="DIR", help="results directories (and their analysis runs)")
 
+  opt = sub.add_parser("optimum", help="the attainable maximum of J on each controller's learned model",
+                       formatter_class=fmt)
+  opt.add_argument("paths", type=pathlib.Path, nargs="+", metavar="PATH",
+                   help="a results directory with models, a checkpoint (DIR/checkpoints/STEP), or cohort_<i>.npz files "
+                        "(with --like)")
+  opt.add_argument("--like", type=pathlib.Path, default=None, metavar="DIR",
+                   help="the results directory whose config.json describes the cohort files")
+  opt.add_argument("--out", type=pathlib.Path, default=None, help="where optimum.csv and the figures go (default: DIR/optimum)")
+  opt.add_argument("--starts", type=int, default=64, help="random starts per controller")
+  opt.add_argument("--max-steps", type=int, default=5000, help="natural-gradient steps at most")
+  opt.add_argument("--tol", type=float, default=1e-6, help="stop once no start's J moved more (bits) in 50 steps")
+  opt.add_argument("--quiet", action="store_true", help="no progress bar")
+
   tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)
   tab.add_argument("--out", type=pathlib.Path, default=pathlib.Path("results/tabular"), help="results directory")
   tab.add_argument("--world", default="noisy_identity", help="identity, noisy_identity or lag")

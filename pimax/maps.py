@@ -23,6 +23,13 @@ def split_index(i, b: int):
   return i % b, i // b
 
 
+def combined_policy(alpha_l, alpha_r):
+  """The combined policy of two split ones: alpha[s, a] = alpha_l[s_l, a_l] alpha_r[s_r, a_r]
+  over joint indices (right wheel major), (b, b) x (b, b) -> (b^2, b^2)."""
+  b = alpha_l.shape[-1]
+  return jnp.einsum("lm,rn->rlnm", alpha_l, alpha_r).reshape(b * b, b * b)
+
+
 def combined_from_split(left: LearnerState, right: LearnerState) -> LearnerState:
   """A combined controller whose tables are the products of two split ones.
 
@@ -43,7 +50,7 @@ def combined_from_split(left: LearnerState, right: LearnerState) -> LearnerState
   bb = b * b
   # Index letters: l/r = left/right sensor, m/n = left/right action,
   # x/y = left/right next sensor. Joint axes are laid out (right, left).
-  alpha = jnp.einsum("lm,rn->rlnm", left.alpha, right.alpha).reshape(bb, bb)
+  alpha = combined_policy(left.alpha, right.alpha)
   p = jnp.einsum("l,r->rl", left.p, right.p).reshape(bb)
   delta = jnp.einsum("lmx,rny->rlnmyx", left.delta, right.delta).reshape(bb, bb, bb)
   n_sa = jnp.minimum(left.n_sa[None, :, None, :], right.n_sa[:, None, :, None]).reshape(bb, bb)

@@ -92,12 +92,43 @@ def pi_of(p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
   return jnp.sum(xlogy(joint, ratio)) / LN2
 
 
+def stationary(q: jax.Array) -> jax.Array:
+  """The stationary distribution pi of the chain q (S, S): the solution of
+  pi (I - Q + 1 1^T) = 1^T, i.e. pi Q = pi with sum(pi) = 1 (unique where q > 0: docs/method.md
+  §7). A linear solve, so `jax.grad` differentiates through it."""
+  n = q.shape[-1]
+  m = jnp.eye(n, dtype=q.dtype) - q + 1.0
+  return jnp.linalg.solve(m.T, jnp.ones((n,), q.dtype))
+
+
+def j_of(delta: jax.Array, alpha: jax.Array) -> jax.Array:
+  """J(alpha) = I(S';S) in bits with p = pi(alpha, delta), the stationary distribution of the
+  model chain q(s'|s) = sum_a alpha(a|s) delta(s'|s,a): the PI the policy attains on its model."""
+  return pi_of(stationary(transition(alpha, delta)), delta, alpha)
+
+
+def exact_gradient(delta: jax.Array, alpha: jax.Array) -> jax.Array:
+  """F(s,a) = dJ/dalpha(a|s), p's dependence on the policy included (through the linear solve
+  of `stationary`). Shape (S, A). Per-row constants do not matter: the replicator step removes
+  them."""
+  return jax.grad(j_of, argnums=1)(delta, alpha)
+
+
+def gradient_of(name: str, p: jax.Array, delta: jax.Array, alpha: jax.Array) -> jax.Array:
+  """The rule's F by name: "paper" (`policy_gradient`, p held fixed) or "exact" (`exact_gradient`)."""
+  if name == "paper":
+    return policy_gradient(p, delta, alpha)
+  if name == "exact":
+    return exact_gradient(delta, alpha)
+  raise ValueError(f"gradient={name!r}: allowed are 'paper', 'exact'")
+
+
 def intrinsic_pi(state: LearnerState) -> jax.Array:
   """The predictive information the controller believes in, in bits."""
   return pi_of(state.p, state.delta, state.alpha)
 
 
-def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True) -> LearnerState:
+def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True, gradient: str = "paper") -> LearnerState:
   """Absorbs one transition (s, a, s') and takes one natural-gradient step.
 
   Args:
@@ -106,7 +137,9 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True) -> L
     eta: scalar array, the policy step size eta_k for k = state.n + 1.
     floor: lower clamp for alpha entries before each row is renormalised.
     active: bool scalar; where False the controller absorbs nothing and the state is returned
-      unchanged (a frozen run). Applied to the one delta row the update touches, so a batch
+      unchanged (a frozen run).
+    gradient: static, "paper" (F with p held fixed, the study's rule) or "exact" (dJ/dalpha
+      through the stationary distribution of the model chain; `exact_gradient`). Applied to the one delta row the update touches, so a batch
       of mostly active controllers costs no select over every delta entry.
 
   Returns:
@@ -127,11 +160,7 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True) -> L
   row = old_row + (onehot - old_row) / (m + 1)
   delta = state.delta.at[s, a].set(jnp.where(active, row, old_row))
 
-  alpha = state.alpha
-  f = policy_gradient(p, delta, alpha)
-  mean_f = jnp.sum(alpha * f, axis=-1, keepdims=True)
-  alpha = alpha + jnp.asarray(eta, dtype) * alpha * (f - mean_f)
-  alpha = clamp_rows(alpha, floor)
+  alpha = replicator(state.alpha, gradient_of(gradient, p, delta, state.alpha), eta, floor)
 
   return LearnerState(
       p=jnp.where(active, p, state.p),
@@ -140,6 +169,12 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True) -> L
       n=jnp.where(active, state.n + 1, state.n),
       n_sa=state.n_sa.at[s, a].set(jnp.where(active, m_int, state.n_sa[s, a])),
   )
+
+
+def replicator(alpha: jax.Array, f: jax.Array, eta, floor) -> jax.Array:
+  """The natural-gradient step alpha + eta alpha (F - sum_a alpha F), clamped (`clamp_rows`)."""
+  mean_f = jnp.sum(alpha * f, axis=-1, keepdims=True)
+  return clamp_rows(alpha + jnp.asarray(eta, alpha.dtype) * alpha * (f - mean_f), floor)
 
 
 def clamp_rows(alpha: jax.Array, floor) -> jax.Array:

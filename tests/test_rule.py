@@ -240,3 +240,119 @@ def test_an_inactive_update_returns_the_state_bit_for_bit():
     np.testing.assert_array_equal(np.asarray(getattr(same, f)), np.asarray(getattr(st, f)), err_msg=f)
   moved = rule.update(st, 1, 2, 3, jnp.float32(0.3), active=True)
   assert not np.array_equal(np.asarray(moved.delta[1, 2]), np.asarray(st.delta[1, 2]))
+
+
+# ------------------------------------------------------------------ the exact gradient
+
+
+@pytest.fixture
+def x64():
+  """float64 for one test (the rest of the session stays float32)."""
+  with jax.enable_x64(True):
+    yield
+
+
+def _random_model(rng, s, a):
+  delta = rng.dirichlet(np.full(s, 0.5), (s, a))
+  alpha = rng.dirichlet(np.ones(a), s)
+  return jnp.asarray(delta), jnp.asarray(alpha)
+
+
+@pytest.mark.parametrize("s,a", [(3, 3), (4, 4), (16, 16)])
+def test_the_exact_gradient_is_the_derivative_of_j_along_the_simplex(x64, s, a):
+  """Central differences of J(alpha) = I(S';S) at p = pi(alpha) along directions that stay on
+  the simplex (each row's change sums to zero) against the exact gradient, float64, 1e-6
+  relative; the paper's F (p held fixed) misses p's part of it."""
+  rng = np.random.default_rng(s)
+  delta, alpha = _random_model(rng, s, a)
+  f = np.asarray(rule.exact_gradient(delta, alpha))
+  p = rule.stationary(rule.transition(alpha, delta))
+  np.testing.assert_allclose(np.asarray(p @ rule.transition(alpha, delta)), np.asarray(p), atol=1e-12)
+  paper = np.asarray(rule.policy_gradient(p, delta, alpha))
+  h, misses = 1e-6, []
+  for k in range(5):
+    v = rng.standard_normal((s, a)) * np.asarray(alpha)
+    v -= np.asarray(alpha) * v.sum(-1, keepdims=True)  # rows sum to zero; alpha + h v stays positive
+    fd = (float(rule.j_of(delta, alpha + h * v)) - float(rule.j_of(delta, alpha - h * v))) / (2 * h)
+    assert np.sum(f * v) == pytest.approx(fd, rel=1e-6, abs=1e-12)
+    misses.append(abs(np.sum(paper * v) - fd) / abs(fd))
+  assert max(misses) > 1e-3  # the test tells the two gradients apart
+  tangent = np.asarray(alpha) * (f - np.sum(np.asarray(alpha) * f, -1, keepdims=True))
+  np.testing.assert_allclose(tangent.sum(-1), 0, atol=1e-12)  # a direction on the simplex
+
+
+def _ascend(delta, alpha, floor, steps, eta=1.0):
+  step = jax.jit(lambda al: rule.replicator(al, rule.exact_gradient(delta, al), eta, floor))
+  for _ in range(steps):
+    alpha = step(alpha)
+  return alpha
+
+
+def test_exact_ascent_on_the_true_kernel_reaches_the_closed_form(x64):
+  """noisy_identity(4, 0.1), delta fixed to the true kernel, floor 0: exact natural-gradient
+  steps reach the channel capacity 1.372508 bits (a permutation policy). From another start
+  they stop at a local maximum below it (the ascent is local)."""
+  from pimax.tabular import worlds as tabular
+  from tests import helpers
+  delta = jnp.asarray(tabular.noisy_identity(4, 0.1))
+  best = helpers.noisy_identity_max_pi(4, 0.1)
+  assert best == pytest.approx(1.372508, abs=1e-6)
+  start = lambda seed: jnp.asarray(np.random.default_rng(seed).dirichlet(np.ones(4), 4))
+  alpha = _ascend(delta, start(0), 0.0, 3000)
+  assert float(rule.j_of(delta, alpha)) == pytest.approx(best, abs=1e-8)
+  assert np.sort(np.asarray(alpha).max(-1)).min() > 1 - 1e-6  # deterministic rows
+  local = float(rule.j_of(delta, _ascend(delta, start(2), 0.0, 3000)))
+  assert 1.0 < local < best - 0.1
+
+
+def test_exact_ascent_with_a_floor_meets_the_kkt_conditions(x64):
+  """floor 1e-6: the optimum puts the floor's mass on the other actions, so the tangent
+  alpha (F - sum alpha F) plateaus (7e-6 here) instead of vanishing; the KKT conditions hold
+  (F equal over a row's free entries, no clamped entry's F above them), and J is within the
+  floor's cost (1.2e-5) of the closed form."""
+  from pimax.tabular import worlds as tabular
+  from tests import helpers
+  delta = jnp.asarray(tabular.noisy_identity(4, 0.1))
+  floor = 1e-6
+  alpha = _ascend(delta, jnp.asarray(np.random.default_rng(0).dirichlet(np.ones(4), 4)), floor, 3000)
+  a, f = np.asarray(alpha), np.asarray(rule.exact_gradient(delta, alpha))
+  tangent = a * (f - (a * f).sum(-1, keepdims=True))
+  assert 1e-6 < np.linalg.norm(tangent) < 1e-4  # the plateau: "below 1e-6" would be the wrong test
+  free = a > 2 * floor
+  lam = np.array([f[s][free[s]].mean() for s in range(4)])
+  residual = np.concatenate([(f - lam[:, None])[free], np.maximum(f - lam[:, None], 0)[~free]])
+  assert np.abs(residual).max() < 1e-9 and (~free).sum() == 12
+  gap = helpers.noisy_identity_max_pi(4, 0.1) - float(rule.j_of(delta, alpha))
+  assert 0 < gap < 1e-4
+
+
+def test_the_paper_gradient_is_the_rule_as_it_was_bit_for_bit():
+  """gradient="paper" (the default) computes, bit for bit, the update as written before the
+  exact gradient existed (inline below: the paper's F, the replicator step, the clamp), jitted,
+  over 300 updates of a 16-state controller."""
+  def before(st, s, a, t, eta, floor):
+    k = (st.n + 1).astype(jnp.float32)
+    m_int = st.n_sa[s, a] + 1
+    onehot = jax.nn.one_hot(t, st.n_s, dtype=jnp.float32)
+    p = st.p + (onehot - st.p) / (k + 1)
+    row = st.delta[s, a] + (onehot - st.delta[s, a]) / (m_int.astype(jnp.float32) + 1)
+    delta = st.delta.at[s, a].set(row)
+    f = rule.policy_gradient(p, delta, st.alpha)
+    alpha = st.alpha + jnp.asarray(eta, jnp.float32) * st.alpha * (f - jnp.sum(st.alpha * f, axis=-1, keepdims=True))
+    return rule.LearnerState(p=p, delta=delta, alpha=rule.clamp_rows(alpha, floor), n=st.n + 1,
+                             n_sa=st.n_sa.at[s, a].set(m_int))
+
+  rng = np.random.default_rng(11)
+  xs = jnp.asarray(rng.integers(0, 16, (300, 3)), jnp.int32)
+  eta = jnp.float32(0.05)
+  run = lambda f: jax.jit(lambda st: jax.lax.scan(lambda c, x: (f(c, x[0], x[1], x[2]), None), st, xs)[0])(
+      rule.init(16, 16))
+  old = run(lambda c, s, a, t: before(c, s, a, t, eta, 1e-6))
+  for new in (run(lambda c, s, a, t: rule.update(c, s, a, t, eta)),
+              run(lambda c, s, a, t: rule.update(c, s, a, t, eta, gradient="paper"))):
+    for name in ("alpha", "p", "delta", "n", "n_sa"):
+      np.testing.assert_array_equal(np.asarray(getattr(new, name)), np.asarray(getattr(old, name)), err_msg=name)
+  exact = run(lambda c, s, a, t: rule.update(c, s, a, t, eta, gradient="exact"))
+  assert not np.array_equal(np.asarray(exact.alpha), np.asarray(old.alpha))
+  with pytest.raises(ValueError, match="gradient='newton': allowed are 'paper', 'exact'"):
+    rule.update(rule.init(2, 2), 0, 0, 0, eta, gradient="newton")

@@ -7,6 +7,7 @@ Every axis says what it shows and in which unit; every line a legend names.
 from __future__ import annotations
 
 import math
+import pathlib
 
 import numpy as np
 
@@ -294,3 +295,37 @@ def seeds(path_hist, path_ci, rows):
   ax.set(xlabel="seeds", ylabel="CI half-width [bits]")
   ax.legend(fontsize=7)
   _save(fig, path_ci)
+
+
+def optimum(out, rows) -> list[str]:
+  """`pimax optimum`'s figures: the learned J against the attainable maximum per controller, by
+  configuration (optimum_learned.png); and per combined configuration the distributions over
+  starts of (local maximum / best) for the full family from product starts and for the split
+  subfamily (optimum_geometry.png). Returns the file names written."""
+  p = plt()
+  out = pathlib.Path(out)
+  full = [r for r in rows if r["family"] == "full"]
+  labels = list(dict.fromkeys(r["label"] for r in full))
+  fig, ax = p.subplots(figsize=(5.5, 4), layout="constrained")
+  for i, lab in enumerate(labels):
+    mine = [r for r in full if r["label"] == lab]
+    ax.scatter([r["j_best"] for r in mine], [r["j_learned"] for r in mine], s=10, color=f"C{i}", label=lab)
+  top = max(max(r["j_best"] for r in full), 1e-3) * 1.05
+  ax.plot([0, top], [0, top], color="0.5", lw=0.8, ls="--", label="learned = attainable")
+  ax.set(xlabel="attainable J on the learned model [bits]", ylabel="J of the learned policy [bits]",
+         xlim=(0, top), ylim=(0, top), title="each controller: its policy against the maximum on its model")
+  ax.legend(fontsize=7)
+  _save(fig, out / "optimum_learned.png")
+  made = ["optimum_learned.png"]
+  combined = [lab for lab in labels if any(r["label"] == lab and r["family"] == "split-subfamily" for r in rows)]
+  if combined:
+    fig, axes = p.subplots(1, len(combined), figsize=(3.2 * len(combined), 3.3), layout="constrained", squeeze=False)
+    for ax, lab in zip(axes[0], combined):
+      data = [np.concatenate([np.asarray(r["ratios"]) for r in rows if r["label"] == lab and r["family"] == fam])
+              for fam in ("full-from-product", "split-subfamily")]
+      ax.boxplot(data, showfliers=False)
+      ax.set_xticks([1, 2], ["full family", "split subfamily"])
+      ax.set(title=f"{lab}: {len(data[0])} ascents each", ylabel="local maximum / best J", ylim=(0, 1.02))
+    _save(fig, out / "optimum_geometry.png")
+    made.append("optimum_geometry.png")
+  return made

@@ -1,0 +1,239 @@
+"""`pimax optimum`: the attainable maximum of J on each controller's learned world model.
+
+J(alpha) = I(S';S) at p = pi(alpha, delta), the stationary distribution of the model chain
+(`rule.j_of`). For every controller, its final delta is held fixed and J is maximised over its
+own policy family by exact natural-gradient ascent (`rule.exact_gradient`, the replicator step
+of the rule, `rule.replicator`) from K random starts at once (vmapped, float32), until J moves
+less than ``tol`` in ``check_every`` steps for every start, or ``max_steps``:
+
+  j_learned             J of the learned policy on its own model
+  j_best                the best J found (over the K starts and an ascent from the learned policy)
+  ratio_q10/q50/q90     quantiles over the starts of (the local maximum each reached / j_best)
+  share_within_1pct     the share of starts that ended within 1 % of j_best
+  distinct_maxima       how many different values the starts ended at (to 1e-3 relative)
+  low_visit_mass        the stationary mass pi(s) alpha(a|s) the best policy puts on (s, a) rows of
+                        delta visited fewer than 1 000 times: the maximum is attainable on the
+                        *model*, which is not the world, and this says how far to trust it
+
+For a combined controller the split subfamily embedded in the same model is ascended too:
+alpha(a_l, a_r | s_l, s_r) = alpha_l(a_l|s_l) alpha_r(a_r|s_r) (`maps.combined_policy`, right
+wheel major), each factor by its own natural-gradient step, from K product starts; the full
+family is ascended from the same product starts (rows ``family = "split-subfamily"`` and
+``"full-from-product"``), so the two are paired by controller and start. This tests the
+geometry of the joint J on the combined controllers' own models; it does not test what two
+split learners do on their own models.
+
+Models: a results directory whose cohort arrays keep delta, a checkpoint (DIR/checkpoints/STEP),
+or cohort files recovered from elsewhere (e.g. `git show REV:DIR/cohort_0.npz > c0.npz`) with
+``--like DIR`` naming the directory whose config.json describes them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import re
+import time
+
+import numpy as np
+
+from pimax import results
+
+LOW_VISITS = 1000
+COLUMNS = ("cohort", "label", "control", "bins", "run", "seed", "controller", "family", "starts", "steps", "j_learned",
+           "j_best", "ratio_q10", "ratio_q50", "ratio_q90", "share_within_1pct", "distinct_maxima", "low_visit_mass")
+
+
+@dataclasses.dataclass(frozen=True)
+class Models:
+  """One cohort's learned controllers: (runs, C, S, A) alpha and n_sa, (runs, C, S, A, S) delta."""
+
+  cohort: results.CohortInfo
+  runs: np.ndarray  # (runs,) run index
+  seeds: np.ndarray  # (runs,)
+  alpha: np.ndarray
+  delta: np.ndarray
+  n_sa: np.ndarray
+  source: str
+
+
+def _from_arrays(c: results.CohortInfo, z: dict, source: str) -> Models:
+  if "delta" not in z:
+    raise results.NotResults(f"{source}: holds no delta (the learned model; `pimax slim --drop-model` removes it): "
+                             f"point at a checkpoint, or recover the file from before the slim (git show REV:PATH)")
+  n = c.size
+  return Models(cohort=c, runs=np.asarray([r.index for r in c.runs]), seeds=np.asarray([r.seed for r in c.runs]),
+                alpha=np.asarray(z["alpha"])[:n], delta=np.asarray(z["delta"])[:n], n_sa=np.asarray(z["n_sa"])[:n],
+                source=source)
+
+
+def load(paths: list[pathlib.Path], like: pathlib.Path | None = None) -> tuple[pathlib.Path, list[Models]]:
+  """(the results directory the models belong to, every cohort's Models) from ``paths``:
+  one results directory, one checkpoint directory, or cohort files with ``like``."""
+  paths = [pathlib.Path(p) for p in paths]
+  first = paths[0]
+  if first.is_dir() and (first / "config.json").is_file() and len(paths) == 1:
+    res = results.load(first, arrays=False)
+    return first, [_from_arrays(c.spec, c.arrays(), str(c.path)) for c in res.cohorts]
+  if first.is_dir() and first.name.isdigit() and first.parent.name == "checkpoints" and len(paths) == 1:
+    d = first.parent.parent
+    from pimax.engine import checkpoint
+    exp, meta = results.read_config(d)
+    _, saved = checkpoint.restore_host(d, int(first.name))
+    out = []
+    for c in results.cohorts_of(exp, meta):
+      learner = saved[c.index]["learner"]
+      out.append(_from_arrays(c, {k: learner[k] for k in ("alpha", "delta", "n_sa")}, f"{first} cohort {c.index}"))
+    return d, out
+  if like is None:
+    raise results.NotResults(f"{first}: not a results directory or a checkpoint (DIR/checkpoints/STEP); cohort "
+                             f"files need --like DIR, the results directory whose config.json describes them")
+  exp, meta = results.read_config(like)
+  cohorts = {c.index: c for c in results.cohorts_of(exp, meta)}
+  out = []
+  for p in paths:
+    m = re.fullmatch(r"cohort_(\d+)\.npz", p.name)
+    if not m or int(m.group(1)) not in cohorts:
+      raise results.NotResults(f"{p}: expected a file named cohort_<i>.npz, i one of {sorted(cohorts)} of {like}")
+    with np.load(p) as z:
+      out.append(_from_arrays(cohorts[int(m.group(1))], {k: z[k] for k in z.files}, str(p)))
+  return pathlib.Path(like), out
+
+
+# ------------------------------------------------------------------------------ the ascent
+
+
+def _ascent(j_and_step, params, tol: float, check_every: int, max_steps: int):
+  """Runs ``step`` on the batch ``params`` until every J moved < tol over check_every steps."""
+  import jax
+  import jax.numpy as jnp
+  j_of, step = j_and_step
+
+  def chunk(ps):
+    return jax.lax.fori_loop(0, check_every, lambda _, q: step(q), ps)
+
+  def cond(c):
+    ps, j, moved, k = c
+    return (moved >= tol) & (k < max_steps)
+
+  def body(c):
+    ps, j, _, k = c
+    ps = chunk(ps)
+    j_new = j_of(ps)
+    return ps, j_new, jnp.max(jnp.abs(j_new - j)), k + check_every
+
+  j0 = j_of(params)
+  ps, j, _, k = jax.lax.while_loop(cond, body, (params, j0, jnp.float32(jnp.inf), 0))
+  return ps, j, k
+
+
+def _full_family(delta, eta, floor):
+  """(J of a batch of policies (K, S, A) on one model, one natural-gradient step of each)."""
+  import jax
+  from pimax import rule
+  j = jax.vmap(lambda a: rule.j_of(delta, a))
+  step = jax.vmap(lambda a: rule.replicator(a, rule.exact_gradient(delta, a), eta, floor))
+  return j, step
+
+
+def _split_family(delta, eta, floor):
+  """The same for factor pairs (K, 2, b, b): alpha = combined_policy(alpha_l, alpha_r)."""
+  import jax
+  from pimax import maps, rule
+  jf = lambda lr: rule.j_of(delta, maps.combined_policy(lr[0], lr[1]))
+  grad = jax.grad(jf)
+  step1 = lambda lr: jax.vmap(rule.replicator, in_axes=(0, 0, None, None))(lr, grad(lr), eta, floor)
+  return jax.vmap(jf), jax.vmap(step1)
+
+
+def _dirichlet(rng, shape) -> np.ndarray:
+  x = rng.gamma(1.0, size=shape)
+  return (x / x.sum(-1, keepdims=True)).astype(np.float32)
+
+
+def _summary(j_ends: np.ndarray, best: float) -> dict:
+  ratio = j_ends / best if best > 0 else np.full_like(j_ends, np.nan)
+  q10, q50, q90 = np.quantile(ratio, [0.1, 0.5, 0.9])
+  distinct = len(np.unique(np.round(j_ends / max(best, 1e-12), 3)))
+  return dict(ratio_q10=float(q10), ratio_q50=float(q50), ratio_q90=float(q90),
+              share_within_1pct=float(np.mean(j_ends >= 0.99 * best)), distinct_maxima=distinct)
+
+
+def optimise(models: list[Models], starts: int = 64, tol: float = 1e-6, max_steps: int = 5000, check_every: int = 50,
+             eta: float = 1.0, floor: float = 1e-6, seed: int = 0, quiet: bool = False) -> list[dict]:
+  """The rows of optimum.csv (module docstring), one per controller and family; each also holds
+  ``ratios``, every start's (local maximum / j_best), for the figures and optimum_starts.npz."""
+  import jax
+  import jax.numpy as jnp
+  from pimax import maps, rule
+  from tqdm import tqdm
+
+  full = jax.jit(lambda d, a: _ascent(_full_family(d, eta, floor), a, tol, check_every, max_steps))
+  split = jax.jit(lambda d, lr: _ascent(_split_family(d, eta, floor), lr, tol, check_every, max_steps))
+  j_one = jax.jit(rule.j_of)
+  product = jax.jit(jax.vmap(lambda lr: maps.combined_policy(lr[0], lr[1])))
+  todo = [(m, j, c) for m in models for j in range(len(m.runs)) for c in range(m.alpha.shape[1])]
+  rows = []
+  for m, j, c in tqdm(todo, desc="optimum: controllers", disable=quiet, unit="ctrl"):
+    spec = m.cohort
+    delta, learned = jnp.asarray(m.delta[j, c], jnp.float32), jnp.asarray(m.alpha[j, c], jnp.float32)
+    s_n, a_n = learned.shape
+    rng = np.random.default_rng([seed, int(m.runs[j]), c])
+    base = dict(cohort=spec.index, label=spec.label, control=spec.control, bins=spec.bins, run=int(m.runs[j]),
+                seed=int(m.seeds[j]), controller=c, starts=starts, j_learned=float(j_one(delta, learned)))
+    visits = np.asarray(m.n_sa[j, c])
+    low = visits < LOW_VISITS
+
+    def low_mass(alpha):
+      pi = np.asarray(rule.stationary(rule.transition(alpha, delta)))
+      return float((pi[:, None] * np.asarray(alpha))[low].sum())
+
+    ends, j_ends, k = full(delta, jnp.asarray(_dirichlet(rng, (starts, s_n, a_n))))
+    from_learned, j_from_learned, _ = full(delta, learned[None])
+    j_ends = np.asarray(j_ends, np.float64)
+    all_j = np.concatenate([j_ends, np.asarray(j_from_learned, np.float64)])
+    best_i = int(np.argmax(all_j))
+    best_alpha = ends[best_i] if best_i < starts else from_learned[0]
+    best = float(all_j[best_i])
+    rows.append(dict(base, family="full", steps=int(k), j_best=best, **_summary(j_ends, best),
+                     low_visit_mass=low_mass(best_alpha), ratios=j_ends / best))
+    if spec.control == "combined":
+      b = spec.bins
+      lr0 = jnp.asarray(_dirichlet(rng, (starts, 2, b, b)))
+      lr, j_split, ks = split(delta, lr0)
+      pf, j_pf, kf = full(delta, product(lr0))
+      j_split, j_pf = np.asarray(j_split, np.float64), np.asarray(j_pf, np.float64)
+      best_pair = max(best, float(j_split.max()), float(j_pf.max()))
+      for fam, js, kk, alphas in (("split-subfamily", j_split, ks, product(lr)), ("full-from-product", j_pf, kf, pf)):
+        i = int(np.argmax(js))
+        rows.append(dict(base, family=fam, steps=int(kk), j_best=best_pair, **_summary(js, best_pair),
+                         low_visit_mass=low_mass(alphas[i]), ratios=js / best_pair))
+  return rows
+
+
+def run(paths: list[pathlib.Path], out: pathlib.Path | None = None, like: pathlib.Path | None = None,
+        quiet: bool = False, **kw) -> pathlib.Path:
+  """Loads the models, optimises, writes optimum.csv, optimum.json (the settings and what was read)
+  and the figures under ``out`` (default: DIR/optimum). Returns ``out``."""
+  import csv
+  d, models = load(paths, like)
+  out = pathlib.Path(out) if out else d / "optimum"
+  out.mkdir(parents=True, exist_ok=True)
+  t0 = time.perf_counter()
+  rows = optimise(models, quiet=quiet, **kw)
+  with open(out / "optimum.csv", "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+  np.savez_compressed(out / "optimum_starts.npz", **{f"{r['label']}|{r['family']}|{r['run']}|{r['controller']}": r["ratios"]
+                                                     for r in rows})
+  import jax
+  settings = dict(dict(starts=64, tol=1e-6, max_steps=5000, check_every=50, eta=1.0, floor=1e-6, seed=0), **kw)
+  (out / "optimum.json").write_text(json.dumps(dict(
+      experiment=str(d), sources=[m.source for m in models], settings=settings, low_visits=LOW_VISITS,
+      wall_s=round(time.perf_counter() - t0, 1), jax=jax.__version__, device=str(jax.devices()[0].device_kind)),
+      indent=2))
+  from pimax.report import figures
+  figures.optimum(out, rows)
+  return out

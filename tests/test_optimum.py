@@ -1,0 +1,79 @@
+"""`pimax optimum`: exact natural-gradient ascent reaches the known maximum of a tabular model,
+the split subfamily of a combined controller is ascended factor by factor, and the command
+runs on a results directory, a checkpoint and a recovered cohort file."""
+
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+from pimax import maps, optimum, results
+from pimax.tabular import worlds as tabular
+from tests import helpers
+from tests.helpers import cli_run
+
+
+def _models(delta, alpha, n_sa, control, bins):
+  runs = (results.files.CohortInfo(index=0, robots=1, control=control, bins=bins, runs=()),)
+  c = runs[0]
+  return optimum.Models(cohort=c, runs=np.arange(1), seeds=np.arange(1), alpha=alpha[None, None],
+                        delta=delta[None, None], n_sa=n_sa[None, None], source="made up")
+
+
+def test_the_ascent_finds_the_capacity_of_a_noisy_identity_model():
+  delta = tabular.noisy_identity(4, 0.1).astype(np.float32)
+  uniform = np.full((4, 4), 0.25, np.float32)
+  for visits, low in ((np.full((4, 4), 5000), 0.0), (np.zeros((4, 4), int), 1.0)):
+    (row,) = optimum.optimise([_models(delta, uniform, visits, "split", 4)], starts=16, max_steps=2000, quiet=True)
+    assert row["j_best"] == pytest.approx(helpers.noisy_identity_max_pi(4, 0.1), abs=2e-4)
+    assert row["j_learned"] == pytest.approx(0.0, abs=1e-5)  # the uniform policy: no information
+    assert row["family"] == "full" and 0 < row["share_within_1pct"] <= 1
+    assert np.all(np.asarray(row["ratios"]) <= 1 + 1e-6) and row["ratio_q10"] <= row["ratio_q50"] <= row["ratio_q90"]
+    assert row["low_visit_mass"] == pytest.approx(low, abs=1e-4)
+
+
+def test_a_combined_controller_is_ascended_over_its_split_subfamily_too():
+  """Two independent noisy-identity wheels as one combined model (right wheel major): the split
+  subfamily holds the optimum (the sum of the wheels' capacities), and both families reach it."""
+  w = tabular.noisy_identity(2, 0.05).astype(np.float32)
+  b = 2
+  delta = np.einsum("lmx,rny->rlnmyx", w, w).reshape(b * b, b * b, b * b)
+  alpha = np.asarray(maps.combined_policy(np.full((b, b), 0.5), np.full((b, b), 0.5)), np.float32)
+  rows = optimum.optimise([_models(delta, alpha, np.full((4, 4), 5000), "combined", b)], starts=8, max_steps=2000,
+                          quiet=True)
+  assert [r["family"] for r in rows] == ["full", "split-subfamily", "full-from-product"]
+  both = 2 * helpers.noisy_identity_max_pi(2, 0.05)
+  for r in rows:
+    assert r["j_best"] == pytest.approx(both, abs=2e-4)
+  assert max(rows[1]["ratios"]) == pytest.approx(1.0, abs=2e-4)  # the subfamily reaches it itself
+
+
+@pytest.mark.slow  # a toy run (compiled) and the command in a subprocess
+def test_the_command_on_a_directory_a_checkpoint_and_a_recovered_file(toy, tmp_path):
+  _, out = toy
+  d = tmp_path / "toy"
+  shutil.copytree(out, d)
+  proc = cli_run("optimum", d, "--starts", "4", "--max-steps", "100", "--quiet")
+  assert proc.returncode == 0, proc.stdout
+  with open(d / "optimum" / "optimum.csv") as f:
+    rows = list(csv.DictReader(f))
+  res = results.load(d)
+  # 1-2/b3: 2 runs x 2 controllers; 1-1/b3: 2 runs x 1 controller x 3 families
+  assert len(rows) == 2 * 2 + 2 * 3 and {r["label"] for r in rows} == {c.label for c in res.cohorts}
+  assert all(float(r["j_best"]) >= float(r["j_learned"]) - 1e-5 for r in rows if r["family"] == "full")
+  assert (d / "optimum" / "optimum_learned.png").is_file() and (d / "optimum" / "optimum_geometry.png").is_file()
+  ck = sorted((d / "checkpoints").iterdir())[-1]
+  proc = cli_run("optimum", ck, "--starts", "4", "--max-steps", "100", "--quiet", "--out", tmp_path / "ck")
+  assert proc.returncode == 0, proc.stdout
+  with open(tmp_path / "ck" / "optimum.csv") as f:
+    again = list(csv.DictReader(f))
+  assert [r["j_learned"] for r in again] == [r["j_learned"] for r in rows]  # the same models, from the checkpoint
+  recovered = tmp_path / "cohort_0.npz"
+  shutil.copy(d / "cohort_0.npz", recovered)
+  proc = cli_run("optimum", recovered, "--like", d, "--starts", "4", "--max-steps", "100", "--quiet", "--out",
+                 tmp_path / "file")
+  assert proc.returncode == 0, proc.stdout
+  results.slim(d, model=False)
+  proc = cli_run("optimum", d, "--starts", "4")
+  assert proc.returncode == 2 and "holds no delta" in proc.stderr
