@@ -8,7 +8,6 @@ import os
 import pathlib
 import sys
 
-import pimax
 from pimax.cli_args import build as _parser
 
 EXIT_USAGE, EXIT_INTERRUPTED = 2, 130

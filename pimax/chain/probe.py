@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import mujoco
-import numpy as np
 
 from pimax.chain import model as chain_model
 from pimax.chain.params import ChainParams

@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from pimax.chain import model as chain_model, mjx_warp
+from pimax.chain import mjx_warp
 from pimax.chain.state import STATE_SPEC, chain_indices, state_map, state_size  # noqa: F401 (re-exported)
 from pimax.chain.params import ChainParams
 

@@ -13,17 +13,16 @@ the L2 distance the results report at the end.
 from __future__ import annotations
 
 import dataclasses
-import pathlib
 
 import jax
 import numpy as np
 
 from pimax import config as cfg, maps, results, rule
 from pimax.chain import meta as chain_meta, model as chain_model
-from pimax.engine import checkpoint, plan as plan_mod, program, sharding, simulator
+from pimax.engine import checkpoint, program, sharding, simulator
 
 
-def _point_index(exp: cfg.Experiment, run: plan_mod.RunSpec) -> int:
+def _point_index(exp: cfg.Experiment, run: cfg.Run) -> int:
   return exp.physics_points().index(run.physics)
 
 
@@ -48,7 +47,7 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
   combine = jax.jit(jax.vmap(maps.combined_from_split))
   upscale = jax.jit(jax.vmap(maps.upscale))
   for c in plan.cohorts:
-    sv = init[c.index]
+    child = init[c.index]
     for j, run in enumerate(c.runs):
       if any(k not in run.values() for k in swept):
         raise cfg.ConfigError(f"--from {pdir}: the parent swept {', '.join(swept)}; the new experiment must "
@@ -63,39 +62,39 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
             f"--from {pdir}: run robots={run.robots} control={run.control!r} bins={run.bins} seed={run.seed} "
             f"{_describe(run, swept)}has no match{' among its split runs' if exp.init.combine_split else ''} "
             f"in the parent (bins {run.bins} or, upscaled, {run.bins // 2})")
-      pc, pj, prun = match
+      parent_cohort, parent_j, parent_run = match
       if up and (control != "split" or exp.init.combine_split):
         raise cfg.ConfigError(f"--from {pdir}: bins={run.bins} from bins={run.bins // 2}: bin upscaling seeds split "
                               f"controllers only (control={run.control!r})")
-      psv = jax.tree.map(lambda x: x[pj], psaved[pc])
-      learner, s = _learner_from(psv, exp.init.combine_split, up, run.bins, combine, upscale)
-      for k in sv["learner"]:
-        sv["learner"][k][j] = learner[k]
-      sv["key"][j] = psv["key"]
+      parent_run_saved = jax.tree.map(lambda x: x[parent_j], psaved[parent_cohort])
+      learner, s = _learner_from(parent_run_saved, exp.init.combine_split, up, run.bins, combine, upscale)
+      for k in child["learner"]:
+        child["learner"][k][j] = learner[k]
+      child["key"][j] = parent_run_saved["key"]
       if not exp.init.fresh_physics:
-        theirs = parent.meta["models"][f"{prun.robots}/{_point_index(pexp, prun)}"]["state"]
+        theirs = parent.meta["models"][f"{parent_run.robots}/{_point_index(pexp, parent_run)}"]["state"]
         mine = child_models[f"{run.robots}/{_point_index(exp, run)}"]["state"]
         if theirs != mine:
           raise cfg.ConfigError(f"--from {pdir}: the parent's physics state of robots={run.robots} does not fit this "
                                 f"chain model (state layout {theirs} != {mine}, e.g. another root or MuJoCo); "
                                 f"use --fresh-physics to copy only the learners")
-        values = theirs_sim.physics_values(psv["physics"])
-        sv["physics"][j] = engine.sim.as_physics(values)
+        values = theirs_sim.physics_values(parent_run_saved["physics"])
+        child["physics"][j] = engine.sim.as_physics(values)
         if up:
           s = _states_from_physics(run, values)
       if not (up and exp.init.fresh_physics):
-        sv["s"][j] = s
+        child["s"][j] = s
     if exp.init.combine_split:
-      pi = jax.vmap(jax.vmap(rule.intrinsic_pi))(rule.LearnerState(**sv["learner"]))
-      seeded[c.index] = dict(alpha=sv["learner"]["alpha"][:c.size], intrinsic_pi=np.asarray(pi)[:c.size])
+      pi = jax.vmap(jax.vmap(rule.intrinsic_pi))(rule.LearnerState(**child["learner"]))
+      seeded[c.index] = dict(alpha=child["learner"]["alpha"][:c.size], intrinsic_pi=np.asarray(pi)[:c.size])
   return (program.put_saveable(engine, init), dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics),
           seeded)
 
 
-def _learner_from(psv: dict, combine_split: bool, up: bool, bins: int, combine, upscale) -> tuple[dict, np.ndarray]:
-  """(learner arrays, sensor states) a child run takes from its parent's saved run ``psv``: as
+def _learner_from(parent_run_saved: dict, combine_split: bool, up: bool, bins: int, combine, upscale) -> tuple[dict, np.ndarray]:
+  """(learner arrays, sensor states) a child run takes from its parent's saved run ``parent_run_saved``: as
   they are, the product of its split pairs (``combine_split``), or upscaled (``up``)."""
-  learner, s = psv["learner"], psv["s"]
+  learner, s = parent_run_saved["learner"], parent_run_saved["s"]
   if combine_split:
     split = rule.LearnerState(**learner)
     pick = lambda sl: jax.tree.map(lambda x: x[sl], split)
@@ -106,11 +105,11 @@ def _learner_from(psv: dict, combine_split: bool, up: bool, bins: int, combine, 
   return learner, s
 
 
-def _describe(run: plan_mod.RunSpec, swept: list) -> str:
+def _describe(run: cfg.Run, swept: list) -> str:
   return "".join(f"{k}={run.values()[k]!r} " for k in swept)
 
 
-def _states_from_physics(run: plan_mod.RunSpec, state: np.ndarray) -> np.ndarray:
+def _states_from_physics(run: cfg.Run, state: np.ndarray) -> np.ndarray:
   """A split run's sensor states binned from its saved physics state (its chain's integration
   state: time, qpos, qvel, ...), as the engine bins them (float32)."""
   params = cfg.resolved_params(run.physics)

@@ -22,9 +22,6 @@ from pimax import config as cfg
 from pimax.chain import params as chain_params
 
 
-RunSpec = cfg.Run  # one run of an experiment (pimax.config)
-
-
 @dataclasses.dataclass(frozen=True)
 class Sizes:
   """Lengths of a run's metric buffers."""
@@ -42,7 +39,7 @@ class CohortSpec:
   robots: int
   control: str
   bins: int
-  runs: tuple  # RunSpec, the real runs
+  runs: tuple  # config.Run, the real runs
   padded: int  # runs including padding (copies of the last run) to a multiple of the devices
   points: tuple  # distinct ChainParams of the cohort, in order of first appearance
   point_of: tuple  # (padded,) index into points of each (padded) run
@@ -108,7 +105,7 @@ class Plan:
   devices: int
   processes: int
   backend: str
-  runs: tuple  # RunSpec
+  runs: tuple  # config.Run
   cohorts: tuple  # CohortSpec
   groups: tuple  # GroupSpec
   programs: tuple  # per program, the group indices it advances
