@@ -114,7 +114,7 @@ def _report(args) -> int:
 
 def _animate(args) -> int:
   from pimax.report import animate
-  path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps, still=args.still)
+  path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps, frames=args.frames, still=args.still)
   print(f"wrote {path}")
   return 0
 

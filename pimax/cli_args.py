@@ -84,8 +84,9 @@ def _results_commands(sub, fmt) -> None:
   ani.add_argument("dir", type=pathlib.Path, help="a results directory with an analysis run (`pimax analyze`)")
   ani.add_argument("--out", type=pathlib.Path, default=None,
                    help="the file written (default: DIR/figures/chains.gif, or chains.png with --still)")
-  ani.add_argument("--seconds", type=float, default=60.0, help="simulated seconds shown")
-  ani.add_argument("--fps", type=int, default=10, help="frames per second of the GIF")
+  ani.add_argument("--seconds", type=float, default=30.0, help="simulated seconds shown")
+  ani.add_argument("--frames", type=int, default=40, help="frames of the GIF (with the defaults under 1 MB for six panels)")
+  ani.add_argument("--fps", type=int, default=6, help="frames per second of the GIF")
   ani.add_argument("--still", type=float, default=None, metavar="T",
                    help="write one frame, at T simulated seconds, as a PNG instead of the GIF (default: the GIF)")
 

@@ -202,6 +202,21 @@ def test_the_seeds_figures_draw_the_runs_and_the_ci_of_their_mean(tmp_path, monk
   assert ns[0] == 4 and ns[-1] == 64
   from pimax.report import stats
   np.testing.assert_allclose(line.get_ydata(), [stats.mean_ci(pi[:n])[1] for n in ns])
+  ci.canvas.draw()
+  labels = [t.get_text() for t in ci.axes[0].get_xticklabels() + ci.axes[0].get_yticklabels() if t.get_text()]
+  assert labels and not any("×" in t or "^" in t or "$" in t for t in labels), labels  # plain numbers
+  assert {"5", "10", "20", "50"} <= set(labels)
+
+
+def test_the_coverage_time_axes_are_labelled_in_plain_minutes(tmp_path, monkeypatch):
+  drawn = []
+  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  res = _synthetic(tmp_path / "c")
+  figures.coverage(tmp_path / "a.png", tmp_path / "b.png", res)
+  for fig in drawn:
+    fig.canvas.draw()
+    labels = [t.get_text() for t in fig.axes[0].get_xticklabels() if t.get_text()]
+    assert labels and all(t.replace(".", "").isdigit() for t in labels), labels
 
 
 def test_report_writes_the_table_findings_and_figures(tmp_path):

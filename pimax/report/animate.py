@@ -17,8 +17,11 @@ from pimax import results
 from pimax.report import figures
 
 
-def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 60.0, fps: int = 10,
-            frames: int = 150, view: float = 1.6, still: float | None = None) -> pathlib.Path:
+GIF_DPI = 56  # with the default 40 frames, results/paper's six panels come to under 1 MB
+
+
+def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 30.0, fps: int = 6,
+            frames: int = 40, view: float = 1.6, still: float | None = None) -> pathlib.Path:
   """Writes the GIF (default DIR/figures/chains.gif): ``seconds`` of simulated time in
   ``frames`` frames, each panel ``view`` metres wide around its chain; with ``still``, the one
   frame at ``still`` simulated seconds as a PNG (default DIR/figures/chains.png)."""
@@ -92,6 +95,6 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 6
   out = pathlib.Path(out) if out else res.dir / "figures" / "chains.gif"
   out.parent.mkdir(parents=True, exist_ok=True)
   anim = animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
-  anim.save(out, writer=animation.PillowWriter(fps=fps), dpi=80)
+  anim.save(out, writer=animation.PillowWriter(fps=fps), dpi=GIF_DPI)
   plt.close(fig)
   return out

@@ -45,6 +45,15 @@ def _save(fig, path):
   plt().close(fig)
 
 
+def _plain_log(axis) -> None:
+  """A log axis labelled in plain numbers at 1, 2 and 5 of each decade (1, 2, 5, 10, 20, ...),
+  no minor labels: matplotlib's default writes '2×10¹' and, over a short span, overlaps them."""
+  from matplotlib import ticker
+  axis.set_major_locator(ticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+  axis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+  axis.set_minor_formatter(ticker.NullFormatter())
+
+
 def _minutes(res: results.Results, steps) -> np.ndarray:
   return np.asarray(steps) * res.control_dt / MIN
 
@@ -121,6 +130,7 @@ def coverage(path_total, path_window, res: results.Results):
   ax.axhline(bound, color="0.5", ls="--", lw=0.8, label=f"bound log2 {res.exp.metrics.coverage_grid ** 2}")
   ax.set(xlabel="simulated time [min]", ylabel="coverage entropy [bits]", xscale="log",
          title="Coverage entropy of the visits so far (median over seeds)")
+  _plain_log(ax.xaxis)
   ax.legend(fontsize=7, ncol=2)
   _save(fig, path_total)
   fig, ax = p.subplots(figsize=(6, 3.6), layout="constrained")
@@ -131,6 +141,7 @@ def coverage(path_total, path_window, res: results.Results):
     smooth = np.convolve(y, np.ones(k) / k, mode="valid")
     ax.plot(_minutes(res, (np.arange(len(smooth)) + k) * w), smooth, label=c.label)
   ax.set(xlabel="simulated time [min]", ylabel="coverage entropy per window [bits]", xscale="log")
+  _plain_log(ax.xaxis)
   ax.set_title(f"Coverage entropy per {w:,}-step window ({w * res.control_dt / MIN:.1f} min)\n"
                f"median over seeds, moving mean of {k} windows", fontsize=9)
   ax.legend(fontsize=7, ncol=2)
@@ -293,6 +304,8 @@ def seeds(path_hist, path_ci, rows):
   ax.loglog(ns, half, marker="o", label="95 % CI half-width of the mean")
   ax.loglog(ns, half[0] * np.sqrt(ns[0] / ns), ls="--", color="0.5", label="1/sqrt(seeds)")
   ax.set(xlabel="seeds", ylabel="CI half-width [bits]")
+  _plain_log(ax.xaxis)
+  _plain_log(ax.yaxis)
   ax.legend(fontsize=7)
   _save(fig, path_ci)
 
