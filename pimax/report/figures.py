@@ -337,7 +337,7 @@ def optimum(out, rows) -> list[str]:
       data = [np.concatenate([np.asarray(r["ratios"]) for r in rows if r["label"] == lab and r["family"] == fam])
               for fam in ("full-from-product", "split-subfamily")]
       ax.boxplot(data, showfliers=False)
-      ax.set_xticks([1, 2], ["full family", "split subfamily"])
+      ax.set_xticks([1, 2], ["full family\n(product starts)", "split subfamily"])
       ax.set(title=f"{lab}: {len(data[0])} ascents each", ylabel="local maximum / best J", ylim=(0, 1.02))
     _save(fig, out / "optimum_geometry.png")
     made.append("optimum_geometry.png")
