@@ -83,8 +83,9 @@ def load(paths: list[pathlib.Path], like: pathlib.Path | None = None) -> tuple[p
     _, saved = checkpoint.restore_host(d, int(first.name))
     out = []
     for c in results.cohorts_of(exp, meta):
-      learner = saved[c.index]["learner"]
-      out.append(_from_arrays(c, {k: learner[k] for k in ("alpha", "delta", "n_sa")}, f"{first} cohort {c.index}"))
+      learner = saved[c.index].learner
+      out.append(_from_arrays(c, {k: getattr(learner, k) for k in ("alpha", "delta", "n_sa")},
+                              f"{first} cohort {c.index}"))
     return d, out
   if like is None:
     raise results.NotResults(f"{first}: not a results directory or a checkpoint (DIR/checkpoints/STEP); cohort "

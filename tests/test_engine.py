@@ -13,7 +13,7 @@ from pimax import config, results
 from pimax.chain import meta as chain_meta
 from pimax.engine import api, branch, checkpoint, program
 from tests import helpers
-from tests.helpers import SIGKILL, TOY, assert_same_results, assert_trees_equal, cli_run, interrupt_after_checkpoint, npz
+from tests.helpers import ROOT, SIGKILL, TOY, assert_same_results, assert_trees_equal, cli_run, interrupt_after_checkpoint, npz
 
 
 def _ckpt(out, step):
@@ -63,7 +63,7 @@ def test_toy_summary_is_what_its_arrays_and_its_record_say(toy):
   record_bins = res.exp.metrics.record_bins
   for c in res.cohorts:
     z = c.arrays()
-    record = np.asarray(saved[c.index]["record"])[:c.spec.size]
+    record = np.asarray(saved[c.index].record)[:c.spec.size]
     for j, row in enumerate(c.rows):
       assert row["intrinsic_pi_final"] == pytest.approx(float(np.nanmean(z["intrinsic_pi"][j, -1])), rel=1e-6)
       counts = z["coverage_counts"][j]
@@ -158,8 +158,8 @@ def test_branch_with_nothing_changed_continues_like_the_parent(toy, tmp_path):
   mine, parent = _ckpt(tmp_path / "branch", 200), _ckpt(ref, 400)
   for c in range(2):
     for key in ("learner", "physics", "key", "s"):
-      assert_trees_equal(mine[c][key], parent[c][key], key)
-  assert int(np.asarray(mine[0]["learner"]["n"]).min()) == 400
+      assert_trees_equal(getattr(mine[c], key), getattr(parent[c], key), key)
+  assert int(np.asarray(mine[0].learner.n).min()) == 400
 
 
 @pytest.mark.slow
@@ -182,16 +182,16 @@ def test_upscaling_branch_splits_each_cell_of_the_learned_policy(toy, tmp_path):
   plan = api.make_plan(exp)
   engine = program.build(plan)
   saved, parent, _ = branch.seed(engine)
-  alpha6 = np.asarray(saved[0]["learner"]["alpha"])
+  alpha6 = np.asarray(saved[0].learner.alpha)
   alpha3 = npz(ref / "cohort_0.npz")["alpha"]
   for j in range(2):
     for c in range(2):
       want = np.repeat(np.repeat(alpha3[j, c], 2, 0), 2, 1) / 2
       np.testing.assert_allclose(alpha6[j, c], want, rtol=1e-6)
-  assert np.asarray(saved[0]["learner"]["n"]).min() == 400 and parent["step"] == 400
+  assert np.asarray(saved[0].learner.n).min() == 400 and parent["step"] == 400
   # The sensor states are rebinned at 6 bins from the copied physics: s6 // 2 == s3.
-  s3 = _ckpt(ref, 400)[0]["s"]
-  np.testing.assert_array_equal(np.asarray(saved[0]["s"])[:2] // 2, s3)
+  s3 = _ckpt(ref, 400)[0].s
+  np.testing.assert_array_equal(np.asarray(saved[0].s)[:2] // 2, s3)
 
 
 STREAMS = dict(name="streams", robots=[1], control=["split"], bins=[4], seeds=3, steps=400, chunk=200,
@@ -277,11 +277,30 @@ def test_a_world_that_blows_up_freezes_its_runs_and_leaves_the_others(simulator,
   for c in range(len(plan.cohorts)):
     for j in range(plan.cohorts[c].size):
       if (c, j) in in_world_1:
-        assert bad[c]["failed_at"][j] == 200
-        np.testing.assert_array_equal(bad[c]["learner"]["alpha"][j], at_200[c]["learner"]["alpha"][j])
-        np.testing.assert_array_equal(bad[c]["physics"][j], poisoned[c]["physics"][j])  # frozen where it went bad
-        assert np.isnan(bad[c]["pi_log"][j, 2:]).all() and np.isfinite(bad[c]["pi_log"][j, :2]).all()
+        assert bad[c].failed_at[j] == 200
+        np.testing.assert_array_equal(bad[c].learner.alpha[j], at_200[c].learner.alpha[j])
+        np.testing.assert_array_equal(bad[c].physics[j], poisoned[c].physics[j])  # frozen where it went bad
+        assert np.isnan(bad[c].pi_log[j, 2:]).all() and np.isfinite(bad[c].pi_log[j, :2]).all()
       else:
-        assert clean[c]["failed_at"][j] == -1 == bad[c]["failed_at"][j]
+        assert clean[c].failed_at[j] == -1 == bad[c].failed_at[j]
         for k in ("learner", "physics", "pi_log", "record", "cov_counts"):
-          assert_trees_equal(jax.tree.map(lambda x: x[j], bad[c][k]), jax.tree.map(lambda x: x[j], clean[c][k]), k)
+          assert_trees_equal(jax.tree.map(lambda x: x[j], getattr(bad[c], k)), jax.tree.map(lambda x: x[j], getattr(clean[c], k)), k)
+
+
+def test_a_checkpoint_written_before_savedcohort_restores_and_resumes(tmp_path):
+  """tests/data/checkpoint-v2: a toy run's checkpoint at step 200 of 400, written by pimax before
+  the saved state became a `SavedCohort` (the orbax tree of dicts is unchanged): it restores,
+  field for field, and `pimax resume` runs it to the end."""
+  from pimax.engine.saved import SavedCohort
+  import shutil
+  d = tmp_path / "old"
+  shutil.copytree(ROOT / "tests" / "data" / "checkpoint-v2", d)
+  step, saved = checkpoint.restore_host(d)
+  assert step == 200 and all(isinstance(sv, SavedCohort) for sv in saved)
+  assert [sv.learner.alpha.shape for sv in saved] == [(2, 2, 3, 3), (2, 1, 9, 9)]
+  assert saved[0].physics.dtype == np.uint32 and int(saved[0].t.min()) == 200 and saved[0].key.shape == (2, 2)
+  np.testing.assert_allclose(saved[1].learner.alpha.sum(-1), 1, rtol=1e-5)
+  api.resume(d, quiet=True)
+  res = results.load(d)
+  assert len(res.rows) == 4 and all(r["status"] == "ok" for r in res.rows)
+  assert checkpoint.steps(d) == [200, 400] and int(checkpoint.restore_host(d)[1][0].t.min()) == 400

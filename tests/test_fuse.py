@@ -36,7 +36,7 @@ def test_on_mujoco_a_run_is_bitwise_the_same_alone_or_beside_others():
   assert_trees_equal(s_alone, s_together)
   _, wide, _ = _advance(fuse="length", seeds=[0, 1, 7, 9])
   for a, b in zip(together, wide):
-    assert_trees_equal(a, {k: (v[:2] if k != "learner" else {kk: vv[:2] for kk, vv in v.items()}) for k, v in b.items()})
+    assert_trees_equal(a, b.runs(2))
 
 
 def test_on_mujoco_one_world_of_several_chains_is_honoured():
@@ -46,9 +46,9 @@ def test_on_mujoco_one_world_of_several_chains_is_honoured():
   assert engine.plan.layout()["worlds"] == [dict(chains=[1, 2], cohorts=[["1-2/b3"], ["2-4/b3"]], batch=2)]
   _, length, _ = _advance(fuse="length")
   for a, b in zip(world, length):
-    np.testing.assert_array_equal(a["s"], b["s"])  # the discrete path is the same
-    np.testing.assert_allclose(np.ascontiguousarray(a["physics"]).view(np.float64),
-                               np.ascontiguousarray(b["physics"]).view(np.float64), atol=1e-6)
+    np.testing.assert_array_equal(a.s, b.s)  # the discrete path is the same
+    np.testing.assert_allclose(np.ascontiguousarray(a.physics).view(np.float64),
+                               np.ascontiguousarray(b.physics).view(np.float64), atol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -71,13 +71,13 @@ def test_mjx_one_world_computes_the_runs_of_a_batch_per_chain_length(mjx_by_fuse
   _, ref, ref_streams = mjx_by_fuse["length"]
   _, got, streams = mjx_by_fuse["world"]
   for c, (a, b) in enumerate(zip(ref, got)):
-    np.testing.assert_allclose(a["physics"], b["physics"], rtol=1e-3, atol=1e-3, err_msg=str(c))
+    np.testing.assert_allclose(a.physics, b.physics, rtol=1e-3, atol=1e-3, err_msg=str(c))
     for k in ("s", "cov_counts", "failed_at"):
-      np.testing.assert_array_equal(a[k], b[k], err_msg=f"{c} {k}")
-    off = np.abs(a["record"].astype(int) - b["record"].astype(int))
+      np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=f"{c} {k}")
+    off = np.abs(a.record.astype(int) - b.record.astype(int))
     assert off.max() <= 1 and (off > 0).mean() < 0.01, c
-    np.testing.assert_allclose(a["pi_log"], b["pi_log"], atol=1e-5)
-    np.testing.assert_allclose(a["learner"]["alpha"], b["learner"]["alpha"], atol=1e-6)
+    np.testing.assert_allclose(a.pi_log, b.pi_log, atol=1e-5)
+    np.testing.assert_allclose(a.learner.alpha, b.learner.alpha, atol=1e-6)
     np.testing.assert_array_equal(ref_streams[c].actions, streams[c].actions)  # actions
     np.testing.assert_allclose(ref_streams[c].positions, streams[c].positions, atol=1e-3)  # robot positions
   assert np.ptp(ref_streams[0].positions[..., 0]) > 0.01  # the robots moved
@@ -90,7 +90,7 @@ def test_mjx_one_layout_is_bitwise_its_own_rerun(mjx_by_fuse):
   again = helpers.host_saveable(engine, state)
   for a, b in zip(first, again):
     for k in ("physics", "s", "pi_log", "record"):
-      np.testing.assert_array_equal(a[k], b[k])
+      np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
 
 
 BESIDE = dict(name="beside", robots=[1], control=["split", "combined"], bins=[4], seeds=4, steps=3000, chunk=1500,

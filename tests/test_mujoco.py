@@ -115,7 +115,7 @@ def test_the_engine_steps_exactly_a_serial_mj_step_loop():
       np.testing.assert_array_equal(positions[j, t, 0], d.xpos[body, :2].astype(np.float32))
     state = np.zeros(mujoco.mj_stateSize(m, chain_step.STATE_SPEC))
     mujoco.mj_getState(m, d, state, chain_step.STATE_SPEC)
-    np.testing.assert_array_equal(np.ascontiguousarray(saved[0]["physics"][j]).view(np.float64), state)
+    np.testing.assert_array_equal(np.ascontiguousarray(saved[0].physics[j]).view(np.float64), state)
 
 
 def test_results_do_not_depend_on_the_thread_count():
@@ -138,8 +138,8 @@ def test_per_run_physics_values_step_as_separately_compiled_models():
   for j, run in list(enumerate(plan_mod.make_plan(exp).runs))[::5]:
     alone, _ = _run(_engine(control=["split"], seeds=1, physics=dict(run.physics)))
     for k in ("physics", "s", "pi_log", "record"):
-      np.testing.assert_array_equal(swept[0][k][j], alone[0][k][0], err_msg=f"{run.physics} {k}")
-  rows = np.ascontiguousarray(swept[0]["physics"]).view(np.float64)
+      np.testing.assert_array_equal(getattr(swept[0], k)[j], getattr(alone[0], k)[0], err_msg=f"{run.physics} {k}")
+  rows = np.ascontiguousarray(swept[0].physics).view(np.float64)
   assert len({tuple(r) for r in rows}) == 16  # every point moved otherwise
 
 
@@ -154,15 +154,15 @@ def test_a_branch_carries_learners_and_physics_across_simulators(toy, tmp_path):
   saved, info, _ = branch.seed(engine)
   ref = checkpoint.restore_host(parent)[1]
   for c in range(2):
-    assert_trees_equal(jax.tree.map(lambda x: np.asarray(x)[:2], saved[c]["learner"]), ref[c]["learner"])
-    np.testing.assert_array_equal(np.asarray(saved[c]["physics"])[:2],
-                                  np.ascontiguousarray(ref[c]["physics"]).view(np.float64).astype(np.float32))
+    assert_trees_equal(jax.tree.map(lambda x: np.asarray(x)[:2], saved[c].learner), ref[c].learner)
+    np.testing.assert_array_equal(np.asarray(saved[c].physics)[:2],
+                                  np.ascontiguousarray(ref[c].physics).view(np.float64).astype(np.float32))
   assert info == dict(dir=str(parent), step=400, fresh_physics=False)
   fresh = program.build(api.make_plan(config.with_values(mine, dict(init=dict(fresh_physics=True)))))
   saved, info, _ = branch.seed(fresh)
   init = helpers.host_saveable(fresh, fresh.init())
-  np.testing.assert_array_equal(np.asarray(saved[0]["physics"])[:2], init[0]["physics"])
-  np.testing.assert_array_equal(np.asarray(saved[0]["learner"]["alpha"])[:2], ref[0]["learner"]["alpha"])
+  np.testing.assert_array_equal(np.asarray(saved[0].physics)[:2], init[0].physics)
+  np.testing.assert_array_equal(np.asarray(saved[0].learner.alpha)[:2], ref[0].learner.alpha)
   assert info["fresh_physics"] is True
 
 
@@ -248,11 +248,11 @@ def test_a_branch_from_an_mjx_parent_into_a_c_child(tmp_path):
   from pimax.engine import branch
   saved, info, _ = branch.seed(engine)
   ref = checkpoint.restore_host(parent)[1][0]
-  assert ref["physics"].dtype == np.float32 and info["step"] == 100
-  assert_trees_equal(jax.tree.map(lambda x: np.asarray(x)[:2], saved[0]["learner"]), ref["learner"])
-  np.testing.assert_array_equal(np.asarray(saved[0]["key"])[:2], ref["key"])
-  rows = np.ascontiguousarray(np.asarray(saved[0]["physics"])[:2]).view(np.float64)
-  np.testing.assert_array_equal(rows, ref["physics"].astype(np.float64))
+  assert ref.physics.dtype == np.float32 and info["step"] == 100
+  assert_trees_equal(jax.tree.map(lambda x: np.asarray(x)[:2], saved[0].learner), ref.learner)
+  np.testing.assert_array_equal(np.asarray(saved[0].key)[:2], ref.key)
+  rows = np.ascontiguousarray(np.asarray(saved[0].physics)[:2]).view(np.float64)
+  np.testing.assert_array_equal(rows, ref.physics.astype(np.float64))
   assert np.abs(rows).max() > 0  # the parent's chains had moved
 
 @pytest.mark.parametrize("dtype", ["uint8", "uint16", "uint32", "uint64"])

@@ -7,9 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from types import SimpleNamespace
 
 from pimax import config, results
 from pimax.engine.finals import Finals
+from pimax.rule import LearnerState
 from pimax.engine import api
 from pimax.report import animate, figures, report
 from tests.helpers import TOY, npz
@@ -54,13 +56,13 @@ def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0,
       last = np.where(late, first - 0.01, last)
     pi = np.linspace(first, last, LOGS).T[:, :, None].repeat(C, -1).astype(np.float32)
     cov = (split_cov if c.control == "split" else combined_cov) + 0.05 * rng.standard_normal((n, LOGS))
-    saved.append(dict(pi_log=pi, cov_log=np.full((n, LOGS), 5.0, np.float32), win_log=cov.astype(np.float32),
-                      traj_head=rng.uniform(-1, 1, (n, 10, 2)).astype(np.float32),
-                      traj_tail=rng.uniform(-2, 2, (n, 10, 2)).astype(np.float32),
-                      cov_counts=np.ones((n, 400), np.int32), failed_at=np.full(n, -1, np.int32),
-                      learner=dict(alpha=np.full((n, C, S, S), 1.0 / S, np.float32), p=np.full((n, C, S), 1.0 / S),
-                                   delta=np.full((n, C, S, S, S), 1.0 / S), n=np.full((n, C), 400),
-                                   n_sa=np.zeros((n, C, S, S), np.int32))))
+    saved.append(SimpleNamespace(  # what results.write reads of a SavedCohort
+        pi_log=pi, cov_log=np.full((n, LOGS), 5.0, np.float32), win_log=cov.astype(np.float32),
+        traj_head=rng.uniform(-1, 1, (n, 10, 2)).astype(np.float32), traj_tail=rng.uniform(-2, 2, (n, 10, 2)).astype(np.float32),
+        cov_counts=np.ones((n, 400), np.int32), failed_at=np.full(n, -1, np.int32),
+        learner=LearnerState(alpha=np.full((n, C, S, S), 1.0 / S, np.float32), p=np.full((n, C, S), 1.0 / S),
+                             delta=np.full((n, C, S, S, S), 1.0 / S), n=np.full((n, C), 400),
+                             n_sa=np.zeros((n, C, S, S), np.int32))))
     rec = 3.0 + 0.1 * rng.standard_normal((n, c.robots))
     finals.append(Finals(rec, rec + 0.01, np.full((n, c.robots, 3), 0.05), np.full((n, c.robots, 3), 0.01)))
   results.write(d, exp, cohorts, saved, finals, [None] * len(cohorts))

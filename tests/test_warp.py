@@ -64,14 +64,14 @@ def test_warp_sweeps_physics_inside_one_cohort_and_resumes_bit_exactly():
   st, _ = swept.advance(swept.init())
   saved = helpers.host_saveable(swept, st)
   a, b = saved[0], helpers.host_saveable(alone, alone.advance(alone.init())[0])[0]
-  np.testing.assert_allclose(a["physics"][2:], b["physics"], atol=1e-5)
-  np.testing.assert_array_equal(a["s"][2:], b["s"])
-  assert not np.allclose(a["physics"][:2], b["physics"], atol=1e-3)  # the other gain moved otherwise
+  np.testing.assert_allclose(a.physics[2:], b.physics, atol=1e-5)
+  np.testing.assert_array_equal(a.s[2:], b.s)
+  assert not np.allclose(a.physics[:2], b.physics, atol=1e-3)  # the other gain moved otherwise
   st, _ = swept.advance(st)
   resumed, _ = swept.advance(swept.from_saveable(program.put_saveable(swept, saved)))
   a, b = helpers.host_saveable(swept, st), helpers.host_saveable(swept, resumed)
   assert_trees_equal(a, b)
-  assert np.all(a[0]["failed_at"] == -1) and np.all(a[0]["t"] == 40)
+  assert np.all(a[0].failed_at == -1) and np.all(a[0].t == 40)
 
 
 def test_a_control_step_in_one_warp_call_is_bitwise_ten_calls():

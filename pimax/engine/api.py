@@ -51,7 +51,7 @@ def _finish(engine: program.Engine, state: program.State, streams: list, out: pa
             clock: "_Phases | None" = None) -> list[dict]:
   """The results of the final state, and the end-of-run figure, from the values in hand."""
   plan = engine.plan
-  saved = [jax.tree.map(lambda x: x[:c.size], sv) for c, sv in zip(plan.cohorts, sharding.host(engine.to_saveable(state)))]
+  saved = [sv.runs(c.size) for c, sv in zip(plan.cohorts, sharding.host(engine.to_saveable(state)))]
   finals = engine.finals(saved)
   cohorts = results.cohorts_of(plan.exp, meta)
   rows = results.write(out, plan.exp, cohorts, saved, finals, streams, seeded=results.read_seed(out),
@@ -60,7 +60,7 @@ def _finish(engine: program.Engine, state: program.State, streams: list, out: pa
     clock.lap("results_s")
   if sharding.is_writer():
     from pimax.report import figures
-    figures.intrinsic_pi(out / "intrinsic_pi.png", cohorts, [sv["pi_log"] for sv in saved],
+    figures.intrinsic_pi(out / "intrinsic_pi.png", cohorts, [sv.pi_log for sv in saved],
                          plan.exp.metrics.log_every, plan.cohorts[0].params.control_dt, plan.exp.steps,
                          results.branch_step(meta))
   if clock:

@@ -68,9 +68,9 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
                               f"controllers only (control={run.control!r})")
       parent_run_saved = jax.tree.map(lambda x: x[parent_j], psaved[parent_cohort])
       learner, s = _learner_from(parent_run_saved, exp.init.combine_split, up, run.bins, combine, upscale)
-      for k in child["learner"]:
-        child["learner"][k][j] = learner[k]
-      child["key"][j] = parent_run_saved["key"]
+      for k, v in learner.items():
+        getattr(child.learner, k)[j] = v
+      child.key[j] = parent_run_saved.key
       if not exp.init.fresh_physics:
         theirs = parent.meta["models"][f"{parent_run.robots}/{_point_index(pexp, parent_run)}"]["state"]
         mine = child_models[f"{run.robots}/{_point_index(exp, run)}"]["state"]
@@ -78,15 +78,15 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
           raise cfg.ConfigError(f"--from {pdir}: the parent's physics state of robots={run.robots} does not fit this "
                                 f"chain model (state layout {theirs} != {mine}, e.g. another root or MuJoCo); "
                                 f"use --fresh-physics to copy only the learners")
-        values = theirs_sim.physics_values(parent_run_saved["physics"])
-        child["physics"][j] = engine.sim.as_physics(values)
+        values = theirs_sim.physics_values(parent_run_saved.physics)
+        child.physics[j] = engine.sim.as_physics(values)
         if up:
           s = _states_from_physics(run, values)
       if not (up and exp.init.fresh_physics):
-        child["s"][j] = s
+        child.s[j] = s
     if exp.init.combine_split:
-      pi = jax.vmap(jax.vmap(rule.intrinsic_pi))(rule.LearnerState(**child["learner"]))
-      seeded[c.index] = dict(alpha=child["learner"]["alpha"][:c.size], intrinsic_pi=np.asarray(pi)[:c.size])
+      pi = jax.vmap(jax.vmap(rule.intrinsic_pi))(child.learner)
+      seeded[c.index] = dict(alpha=child.learner.alpha[:c.size], intrinsic_pi=np.asarray(pi)[:c.size])
   return (program.put_saveable(engine, init), dict(dir=str(pdir), step=pstep, fresh_physics=exp.init.fresh_physics),
           seeded)
 
@@ -94,7 +94,7 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
 def _learner_from(parent_run_saved: dict, combine_split: bool, up: bool, bins: int, combine, upscale) -> tuple[dict, np.ndarray]:
   """(learner arrays, sensor states) a child run takes from its parent's saved run ``parent_run_saved``: as
   they are, the product of its split pairs (``combine_split``), or upscaled (``up``)."""
-  learner, s = parent_run_saved["learner"], parent_run_saved["s"]
+  learner, s = {k: np.asarray(v) for k, v in dataclasses.asdict(parent_run_saved.learner).items()}, parent_run_saved.s
   if combine_split:
     split = rule.LearnerState(**learner)
     pick = lambda sl: jax.tree.map(lambda x: x[sl], split)

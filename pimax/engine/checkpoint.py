@@ -15,6 +15,7 @@ import orbax.checkpoint as ocp
 
 from pimax import results
 from pimax.engine import program
+from pimax.engine.saved import SavedCohort
 
 
 class NoCheckpoint(ValueError):
@@ -31,7 +32,7 @@ def manager(out: pathlib.Path, keep: int = 3, keep_period: int = 0) -> ocp.Check
 
 def save(mngr: ocp.CheckpointManager, step: int, engine: program.Engine, state: program.State) -> None:
   saved = engine.to_saveable(state)
-  mngr.save(step, args=ocp.args.StandardSave({f"cohort_{i}": sv for i, sv in enumerate(saved)}))
+  mngr.save(step, args=ocp.args.StandardSave({f"cohort_{i}": sv.to_tree() for i, sv in enumerate(saved)}))
 
 
 def steps(out: pathlib.Path) -> list[int]:
@@ -56,12 +57,13 @@ def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) 
   step = _step(out, step)
   template = program.abstract_saveable(engine)
   with ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute()) as mngr:
-    restored = mngr.restore(step, args=ocp.args.StandardRestore({f"cohort_{i}": t for i, t in enumerate(template)}))
-  return step, tuple(restored[f"cohort_{i}"] for i in range(len(template)))
+    restored = mngr.restore(step, args=ocp.args.StandardRestore({f"cohort_{i}": t.to_tree()
+                                                                 for i, t in enumerate(template)}))
+  return step, tuple(SavedCohort.from_tree(restored[f"cohort_{i}"]) for i in range(len(template)))
 
 
-def restore_host(out: pathlib.Path, step: int | None = None) -> tuple[int, list[dict]]:
-  """(step, per cohort the saved arrays as NumPy), with no engine: for branching and tests."""
+def restore_host(out: pathlib.Path, step: int | None = None) -> tuple[int, list[SavedCohort]]:
+  """(step, per cohort its `SavedCohort` as NumPy), with no engine: for branching and tests."""
   step = _step(out, step)
   import jax
   import numpy as np
@@ -72,4 +74,4 @@ def restore_host(out: pathlib.Path, step: int | None = None) -> tuple[int, list[
   with ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute()) as mngr:
     restored = mngr.restore(step, args=ocp.args.StandardRestore(template))
   keys = sorted(restored, key=lambda k: int(k.split("_")[1]))
-  return step, [jax.tree.map(np.array, restored[k]) for k in keys]
+  return step, [SavedCohort.from_tree(jax.tree.map(np.array, restored[k])) for k in keys]

@@ -28,6 +28,7 @@ from jax.sharding import PartitionSpec as P
 from pimax import prng, rule
 from pimax.engine import finals as finals_mod, layout, runs, sharding, simulator
 from pimax.engine.plan import Plan
+from pimax.engine.saved import SavedCohort
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -62,8 +63,8 @@ class Engine:
   seeds: tuple  # per cohort: (padded,) uint32 seeds (global arrays)
   init: Callable  # () -> State
   programs: tuple  # per program: (models, params, physics, runs) -> (physics, runs, streams)
-  to_saveable: Callable  # State -> per cohort a dict of plain arrays
-  from_saveable: Callable  # per cohort dicts -> State
+  to_saveable: Callable  # State -> per cohort a SavedCohort (global arrays)
+  from_saveable: Callable  # per cohort SavedCohorts -> State
   finals: Callable  # per cohort host saveable (real runs) -> per cohort finals.Finals (on the host, float64)
 
   def models(self, groups) -> tuple:
@@ -124,7 +125,7 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
                 programs=programs,
                 to_saveable=lambda st: to_saveable(models, st),
                 from_saveable=lambda sv: from_saveable(models, tuple(sv)),
-                finals=lambda saved: [finals_mod.of_cohort(sv["record"], [r.seed for r in c.runs], m.record_bins,
+                finals=lambda saved: [finals_mod.of_cohort(sv.record, [r.seed for r in c.runs], m.record_bins,
                                                            m.null_shifts) for c, sv in zip(plan.cohorts, saved)])
 
 
@@ -229,26 +230,25 @@ def _make_chunk(plan: Plan, sim, worlds, flat: layout.Flat, wiring: Wiring):
 
 
 def _to_saveable(plan, sim, worlds, flats, models, state: State) -> tuple:
-  """Per cohort a dict of plain arrays: the run state, keys as key data, and each run's
-  physics as the integration state of its chain alone."""
+  """Per cohort its `SavedCohort`: the run state, keys as key data, and each run's physics as
+  the integration state of its chain alone."""
   out = [None] * len(plan.cohorts)
   for flat, st in zip(flats, state.runs):
     for place, d in zip(flat.places, runs.to_cohorts(flat, st)):
       d["key"] = jax.random.key_data(d["key"])
-      d["learner"] = {f.name: getattr(d["learner"], f.name) for f in dataclasses.fields(rule.LearnerState)}
       out[place.cohort] = d
   for world, model, data in zip(worlds, models, state.physics):
     chains = sim.chain_states(world, model, data)
     for k in range(len(world.spec.chains)):
       for c, lo, hi in _slot_rows(plan, world, k):
         out[c]["physics"] = chains[k][lo:hi]
-  return tuple(out)
+  return tuple(SavedCohort(**d) for d in out)
 
 
 def _from_saveable(plan, sim, worlds, flats, models, saved) -> State:
   physics = []
   for world, model in zip(worlds, models):
-    states = [jnp.concatenate([saved[c]["physics"] for c, _, _ in _slot_rows(plan, world, k)])
+    states = [jnp.concatenate([saved[c].physics for c, _, _ in _slot_rows(plan, world, k)])
               for k in range(len(world.spec.chains))]
     physics.append(sim.from_chain_states(world, model, states))
   states = []
@@ -256,9 +256,8 @@ def _from_saveable(plan, sim, worlds, flats, models, saved) -> State:
     dicts = []
     for place in flat.places:
       sv = saved[place.cohort]
-      d = {k: v for k, v in sv.items() if k not in ("physics", "key", "learner")}
-      d.update(key=prng.wrap(sv["key"]), learner=rule.LearnerState(**sv["learner"]))
-      dicts.append(d)
+      d = {f.name: getattr(sv, f.name) for f in dataclasses.fields(sv) if f.name not in ("physics", "key")}
+      dicts.append(dict(d, key=prng.wrap(sv.key)))
     states.append(runs.from_cohorts(flat, dicts))
   return State(tuple(physics), tuple(states))
 
@@ -270,8 +269,8 @@ def abstract_saveable(engine: Engine) -> tuple:
   return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=shard), shapes)
 
 
-def put_saveable(engine: Engine, saved: list[dict]) -> tuple:
-  """Host dicts (every padded run) as global arrays, ready for `from_saveable`."""
+def put_saveable(engine: Engine, saved: list[SavedCohort]) -> tuple:
+  """Host `SavedCohort`s (every padded run) as global arrays, ready for `from_saveable`."""
   shard = sharding.runs_sharding(engine.mesh)
   return tuple(jax.tree.map(lambda x: x if isinstance(x, jax.Array) else sharding.put_global(x, shard), sv)
                for sv in saved)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import pathlib
 
@@ -27,7 +28,7 @@ def _row_values(exp: cfg.Experiment, run: cfg.Run) -> dict:
 def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], finals: list, streams: list,
           seeded: dict | None = None, writer: bool = True) -> list[dict]:
   """summary.csv and cohort_<i>.npz from the final state: per cohort (`CohortInfo`), host
-  arrays of its real runs (`saved`: the engine's saveable dicts; `finals`: recorded PI
+  arrays of its real runs (`saved`: the engine's `SavedCohort`s, or anything with their fields; `finals`: recorded PI
   plug-in, Miller–Madow and their nulls, each cohort's `engine.finals.Finals` or the like; `streams`: the analysis streams or None); ``seeded``: per
   cohort index the seeded policies of a combined-from-split branch (`write_seed`'s dict). Each
   estimator's null is its own: recorded_pi_null (plug-in) beside recorded_pi, and
@@ -49,16 +50,17 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
   for c, arr, fin, ys in zip(cohorts, saved, finals, streams):
     i = c.index
     plug, mm, null, mm_null = (np.array(x, dtype=np.float64) for x in (fin.plug, fin.mm, fin.null, fin.mm_null))
-    failed = arr["failed_at"] >= 0
+    failed = arr.failed_at >= 0
     for x in (plug, mm, null, mm_null):
       x[failed] = np.nan
     arrays = dict(
         run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
-        log_step=np.arange(1, arr["pi_log"].shape[1] + 1) * exp.metrics.log_every,
-        intrinsic_pi=arr["pi_log"], coverage_entropy=arr["cov_log"], windowed_coverage=arr["win_log"],
-        traj_head=arr["traj_head"], traj_tail=arr["traj_tail"], recorded_pi=plug, recorded_pi_mm=mm,
+        log_step=np.arange(1, arr.pi_log.shape[1] + 1) * exp.metrics.log_every,
+        intrinsic_pi=arr.pi_log, coverage_entropy=arr.cov_log, windowed_coverage=arr.win_log,
+        traj_head=arr.traj_head, traj_tail=arr.traj_tail, recorded_pi=plug, recorded_pi_mm=mm,
         recorded_pi_null=null, recorded_pi_mm_null=mm_null,
-        coverage_counts=arr["cov_counts"], failed_at=arr["failed_at"], **arr["learner"])
+        coverage_counts=arr.cov_counts, failed_at=arr.failed_at,
+        **{f.name: getattr(arr.learner, f.name) for f in dataclasses.fields(arr.learner)})
     if ys is not None:
       arrays.update(sensors=ys.sensors, actions=ys.actions, positions=ys.positions)
     if writer:
@@ -81,23 +83,23 @@ def _row(exp: cfg.Experiment, c, j: int, run: cfg.Run, arr: dict, plug, mm, null
          seeded: dict | None) -> dict:
   """Run j of cohort c's summary row from its cohort's arrays (``seeded``: its cohort's seeded
   policies, for a combined-from-split branch)."""
-  pi, win = arr["pi_log"][j], arr["win_log"][j]
+  pi, win = arr.pi_log[j], arr.win_log[j]
   # (shifts,): the mean over robots of each shift's null
   nulls, mm_nulls = (x[j].astype(np.float64).mean(0) if x.shape[-1] else np.full(1, np.nan) for x in (null, mm_null))
   sd = lambda x: float(np.std(x, ddof=1)) if len(x) > 1 else float("nan")
   row = dict(run=run.index, cohort=c.index, label=c.label, robots=run.robots, control=run.control, bins=run.bins,
              seed=run.seed, **_row_values(exp, run),
-             status="failed" if failed else "ok", failed_at=int(arr["failed_at"][j]) if failed else "",
+             status="failed" if failed else "ok", failed_at=int(arr.failed_at[j]) if failed else "",
              intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed else float("nan"),
              intrinsic_pi_bound=c.bound,
              recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
              recorded_pi_null=float(np.mean(nulls)), recorded_pi_null_sd=sd(nulls),
              recorded_pi_mm_null=float(np.mean(mm_nulls)), recorded_pi_mm_null_sd=sd(mm_nulls),
-             coverage_entropy_final=float(arr["cov_log"][j][-1]),
+             coverage_entropy_final=float(arr.cov_log[j][-1]),
              windowed_coverage_mean=float(np.nanmean(win)) if np.any(np.isfinite(win)) else float("nan"))
   if seeded is not None:  # combined-from-split: how far the policy moved, PI before
     row["l2_from_seed"] = float(np.mean(np.linalg.norm(
-        (arr["learner"]["alpha"][j] - seeded["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
+        (arr.learner.alpha[j] - seeded["alpha"][j]).reshape(c.n_ctrl, -1), axis=1)))
     row["intrinsic_pi_seed"] = float(np.mean(seeded["intrinsic_pi"][j]))
   return row
 
