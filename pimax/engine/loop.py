@@ -26,6 +26,35 @@ class Interrupted(Exception):
     super().__init__(f"interrupted in {out}")
 
 
+class _Progress:
+  """The run's progress bar: control steps/s, run-steps/s and the ETA. Rates and the ETA count
+  from the end of the first chunk, which includes compilation: the bar jumps to it with no rate
+  (and so no ETA) until the second chunk is timed."""
+
+  def __init__(self, exp, start: int, n_runs: int, disable: bool):
+    self.exp, self.start, self.n_runs = exp, start, n_runs
+    self.bar = tqdm(total=exp.steps, initial=start, unit="step", disable=disable, file=sys.stderr, dynamic_ncols=True,
+                    smoothing=0, desc=f"{exp.name}: compiling and running the first chunk",
+                    bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_fmt}{postfix}]")
+
+  def warm(self, step: int, compiled_s: float, cohorts: int) -> None:
+    bar = self.bar
+    bar.set_description_str(f"{self.exp.name}: {self.n_runs} runs, {cohorts} cohorts", refresh=False)
+    bar.set_postfix_str(f"compiled in {compiled_s:.0f} s", refresh=False)
+    if not bar.disable:
+      bar.n = bar.initial = bar.last_print_n = step
+      bar.start_t = bar.last_print_t = time.time()
+      bar.refresh()
+
+  def chunk(self, step: int, t_warm: float) -> None:
+    self.bar.update(self.exp.chunk)
+    done = step - (self.start + self.exp.chunk)
+    self.bar.set_postfix_str(f"{done * self.n_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s")
+
+  def close(self) -> None:
+    self.bar.close()
+
+
 def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: int = 0, quiet: bool = False,
         segment: dict | None = None):
   """Advances every run from control step ``start`` to the experiment's end, saving a
@@ -40,10 +69,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   exp, plan = engine.plan.exp, engine.plan
   mngr = checkpoint.manager(out, exp.keep_checkpoints, exp.keep_period)
   n_runs = len(plan.runs)
-  bar = tqdm(total=exp.steps, initial=start, unit="step", disable=quiet or not sharding.is_writer(),
-             file=sys.stderr, dynamic_ncols=True, smoothing=0,
-             desc=f"{exp.name}: compiling and running the first chunk", bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} "
-                                                                              "[{elapsed}<{remaining}, {rate_fmt}{postfix}]")
+  bar = _Progress(exp, start, n_runs, quiet or not sharding.is_writer())
   streams: list = [None] * len(plan.cohorts)
   phases = segment.setdefault("phases_s", {}) if segment is not None else {}
   t_start, step, t_warm = time.perf_counter(), start, None
@@ -75,19 +101,10 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
           streams[i] = new if streams[i] is None else jax.tree.map(lambda a, b: np.concatenate([a, b], 1), streams[i], new)
       step += exp.chunk
       if t_warm is None:
-        # Rates and the ETA count from the end of the first chunk, which includes compilation:
-        # the bar jumps to it with no rate (and so no ETA) until the second chunk is timed.
         t_warm = time.perf_counter()
-        bar.set_description_str(f"{exp.name}: {n_runs} runs, {len(plan.cohorts)} cohorts", refresh=False)
-        bar.set_postfix_str(f"compiled in {t_warm - t_start:.0f} s", refresh=False)
-        if not bar.disable:
-          bar.n = bar.initial = bar.last_print_n = step
-          bar.start_t = bar.last_print_t = time.time()
-          bar.refresh()
+        bar.warm(step, t_warm - t_start, len(plan.cohorts))
       else:
-        bar.update(exp.chunk)
-        done = step - (start + exp.chunk)
-        bar.set_postfix_str(f"{done * n_runs / (time.perf_counter() - t_warm):,.0f} run-steps/s")
+        bar.chunk(step, t_warm)
       if step % exp.checkpoint_every == 0 or step == exp.steps:
         saving(checkpoint.save, mngr, step, engine, state)
         record(step)

@@ -243,16 +243,8 @@ def estimators_note(parts) -> str:
           + "; ".join(f"{d}: {ESTIMATORS.get(k, k)}" for d, k in used.items()) + ".")
 
 
-def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: pathlib.Path | None = None,
-           scratch: pathlib.Path | None = None, joined: tuple = ()) -> dict:
-  """Writes DIR's figures, findings.json and report.md; with ``joined``, directories that ran
-  other configurations of the same experiment apart (`results.join`) are reported with it as one."""
-  res = results.load(d)
-  parts = [res] + [results.load(j) for j in joined]
-  res = results.join(*parts) if joined else res
-  inc = results.load(incremental) if incremental else None
-  up = results.load(upscaled) if upscaled else None
-  scr = results.load(scratch) if scratch else None
+def _figures(res: results.Results) -> list[str]:
+  """Draws every figure the results have data for into DIR/figures; returns their names."""
   figs = res.dir / "figures"
   figs.mkdir(exist_ok=True)
   made = []
@@ -290,12 +282,12 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   if len(res.exp.seed_list) >= 64:
     figures.seeds(figs / "seeds_pi_hist.png", figs / "seeds_ci.png", res.rows)
     made += ["seeds_pi_hist.png", "seeds_ci.png"]
-  found = findings(res, inc)
-  if up is not None and scr is not None:
-    found += upscaling(up, scr)
-  (res.dir / "findings.json").write_text(json.dumps(found, indent=2))
+  return made
+
+
+def _markdown(res: results.Results, parts: list, found: list, made: list, joined: bool) -> str:
+  """report.md: what ran where, the table of final values, the findings, the figures."""
   steps, dt = res.exp.steps, res.control_dt
-  layout = res.layout
   where = res.where if not joined else "; ".join(f"{', '.join(c.label for c in p.cohorts)} from {p.dir}: {p.where}"
                                                     for p in parts)
   md = [f"# {res.exp.name}: report", "",
@@ -312,5 +304,24 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
     md.append(f"| {f['finding']} | {f['test']} | {'**held**' if f['held'] else 'not held'} | {f['summary']} | "
               f"{_fmt_p(f['p_value'])} |")
   md += ["", "## Figures", ""] + [f"![{m}](figures/{m})" for m in made]
-  (res.dir / "report.md").write_text("\n".join(md) + "\n")
+  return "\n".join(md) + "\n"
+
+
+def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: pathlib.Path | None = None,
+           scratch: pathlib.Path | None = None, joined: tuple = ()) -> dict:
+  """Writes DIR's figures, findings.json and report.md; with ``joined``, directories that ran
+  other configurations of the same experiment apart (`results.join`) are reported with it as one."""
+  res = results.load(d)
+  parts = [res] + [results.load(j) for j in joined]
+  res = results.join(*parts) if joined else res
+  inc = results.load(incremental) if incremental else None
+  up = results.load(upscaled) if upscaled else None
+  scr = results.load(scratch) if scratch else None
+  made = _figures(res)
+  found = findings(res, inc)
+  if up is not None and scr is not None:
+    found += upscaling(up, scr)
+  (res.dir / "findings.json").write_text(json.dumps(found, indent=2))
+  (res.dir / "report.md").write_text(_markdown(res, parts, found, made, bool(joined)))
   return dict(figures=made, findings=found)
+
