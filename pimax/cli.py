@@ -139,10 +139,15 @@ def _migrate(args) -> int:
   return 0
 
 
-def _optimum(args) -> int:
-  for name, value, low in (("--starts", args.starts, 1), ("--max-steps", args.max_steps, 1)):
+def _at_least(*checks: tuple) -> None:
+  """(option, value, lowest allowed) each: the first value below its bound is a one-line error."""
+  for name, value, low in checks:
     if value < low:
       raise CliError(f"{name} {value}: must be an integer >= {low}")
+
+
+def _optimum(args) -> int:
+  _at_least(("--starts", args.starts, 1), ("--max-steps", args.max_steps, 1))
   if args.tol <= 0:
     raise CliError(f"--tol {args.tol}: must be > 0")
   from pimax import optimum
@@ -153,10 +158,8 @@ def _optimum(args) -> int:
 
 
 def _tabular(args) -> int:
-  for name, value, low in (("--n", args.n, 2), ("--steps", args.steps, 1), ("--seeds", args.seeds, 1),
-                           ("--log-every", args.log_every, 1)):
-    if value < low:
-      raise CliError(f"{name} {value}: must be an integer >= {low}")
+  _at_least(("--n", args.n, 2), ("--steps", args.steps, 1), ("--seeds", args.seeds, 1),
+            ("--log-every", args.log_every, 1))
   from pimax.tabular import job
   job.run(args.out, world=args.world, n=args.n, steps=args.steps, seeds=args.seeds, log_every=args.log_every,
           schedule=args.schedule, noise=args.noise, gain=args.gain, eta_min=args.eta_min)

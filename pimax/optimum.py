@@ -31,6 +31,7 @@ or cohort files recovered from elsewhere (e.g. `git show REV:DIR/cohort_0.npz > 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import pathlib
 import re
@@ -230,7 +231,9 @@ def run(paths: list[pathlib.Path], out: pathlib.Path | None = None, like: pathli
   np.savez_compressed(out / "optimum_starts.npz", **{f"{r['label']}|{r['family']}|{r['run']}|{r['controller']}": r["ratios"]
                                                      for r in rows})
   import jax
-  settings = dict(dict(starts=64, tol=1e-6, max_steps=5000, check_every=50, eta=1.0, floor=1e-6, seed=0), **kw)
+  defaults = {k: p.default for k, p in inspect.signature(optimise).parameters.items()
+              if p.default is not inspect.Parameter.empty and k != "quiet"}
+  settings = dict(defaults, **kw)
   (out / "optimum.json").write_text(json.dumps(dict(
       experiment=str(d), sources=[m.source for m in models], settings=settings, low_visits=LOW_VISITS,
       wall_s=round(time.perf_counter() - t0, 1), jax=jax.__version__, device=str(jax.devices()[0].device_kind)),

@@ -22,10 +22,9 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from pimax import config as cfg, maps, rule, schedules
-from pimax.engine import metrics as M
+from pimax.engine import layout, metrics as M
 from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block
 from pimax.engine.plan import CohortSpec
 
@@ -46,16 +45,8 @@ class RunParams:
 
 
 def run_params(spec: CohortSpec) -> dict:
-  """Host (NumPy) RunParams fields of a cohort's padded runs."""
-  runs = spec.padded_runs
-  col = lambda f, dtype: np.asarray([f(r) for r in runs], dtype)
-  return dict(schedule=col(lambda r: schedules.index(r.learning.schedule), np.int32),
-              eta0=col(lambda r: r.learning.eta0, np.float32),
-              eta_min=col(lambda r: r.learning.eta_min, np.float32),
-              k0=col(lambda r: r.learning.k0, np.float32),
-              floor=col(lambda r: r.learning.floor, np.float32),
-              sensor_noise=col(lambda r: r.learning.sensor_noise, np.float32),
-              seed=col(lambda r: r.seed, np.uint32))
+  """Host (NumPy) RunParams fields of a cohort's padded runs (the engine's columns)."""
+  return layout.params_of(spec.padded_runs)
 
 
 @jax.tree_util.register_dataclass

@@ -23,11 +23,11 @@ import tomllib
 
 from pimax.config.checks import _check_type, _fields, _is_int, did_you_mean, validate
 from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
-                                 SIMULATORS, ConfigError, Experiment, Init, LearningPoint, Learning, Metrics, Run, controllers,
+                                 SIMULATORS, CohortShape, ConfigError, Experiment, Init, LearningPoint, Learning, Metrics, Run, controllers,
                                  _plain, dotted, label, resolved_params, sensor_states)
 
 __all__ = ["CONTROL", "FUSE", "IMPLS", "SIMULATORS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION",
-           "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers", "dotted",
+           "CohortShape", "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers", "dotted",
            "label", "resolved_params", "sensor_states",
            "validate", "load", "from_dict", "parse_parent", "with_sets", "with_values", "parse_set", "deep_update", "diff", "dumps"]
 

@@ -18,7 +18,7 @@ from pimax.config.names import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RU
                                 SIMULATORS, ConfigError, _plain, dotted, frozen_value, resolved_params)
 
 __all__ = ["CONTROL", "FUSE", "IMPLS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION", "SIMULATORS",
-           "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers",
+           "CohortShape", "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers",
            "derived_metrics", "dotted", "frozen_value", "label", "resolved_params", "sensor_states"]
 
 
@@ -128,6 +128,36 @@ def sensor_states(control: str, bins: int) -> int:
 def label(robots: int, control: str, bins: int) -> str:
   """'r-c' (robots-controllers), with '/b<bins>' where bins != 4: '1-2', '3-3', '1-2/b8'."""
   return f"{robots}-{controllers(robots, control)}" + ("" if bins == 4 else f"/b{bins}")
+
+
+class CohortShape:
+  """What a cohort's static shape (``robots``, ``control``, ``bins`` attributes) implies: shared by
+  the plan's `CohortSpec` and the results' `CohortInfo`."""
+
+  @property
+  def key(self) -> tuple:
+    """(robots, control, bins): the configuration, as `Run.cohort_key` names it."""
+    return (self.robots, self.control, self.bins)
+
+  @property
+  def n_ctrl(self) -> int:
+    """Controllers per run: one per wheel (split) or per robot (combined)."""
+    return controllers(self.robots, self.control)
+
+  @property
+  def n_states(self) -> int:
+    """Sensor states (= actions) per controller: b (split) or b^2 (combined)."""
+    return sensor_states(self.control, self.bins)
+
+  @property
+  def label(self) -> str:
+    """'r-c' (robots-controllers), with '/b<bins>' where bins != 4: '1-2', '3-3', '1-2/b8'."""
+    return label(self.robots, self.control, self.bins)
+
+  @property
+  def bound(self) -> float:
+    """The intrinsic-PI bound of one controller: log2 S."""
+    return math.log2(self.n_states)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,6 +19,7 @@ shifts are drawn in JAX from the run's seed (`metrics.null_shifts`), as before.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -89,15 +90,21 @@ def recorded_pi_null(stream: np.ndarray, bins: int, shifts) -> tuple[np.ndarray,
   return (np.stack([o[0] for o in out]).reshape(len(out), -1), np.stack([o[1] for o in out]).reshape(len(out), -1))
 
 
-def null_shifts(seeds, n_shifts: int, length: int) -> np.ndarray:
-  """(runs, n_shifts) the circular offsets of each run's null, drawn from its seed."""
+@functools.lru_cache(maxsize=None)
+def _shift_draw(n_shifts: int, length: int):
+  """The jitted draw of (runs,) seeds -> (runs, n_shifts) offsets, compiled once per shape of
+  null (every cohort of a run, and a resume's, share it)."""
   import jax
   from pimax import prng
   from pimax.engine import metrics
+  return jax.jit(jax.vmap(lambda s: metrics.null_shifts(jax.random.fold_in(prng.key(s), NULL_SALT), n_shifts, length)))
+
+
+def null_shifts(seeds, n_shifts: int, length: int) -> np.ndarray:
+  """(runs, n_shifts) the circular offsets of each run's null, drawn from its seed."""
   if n_shifts == 0:
     return np.zeros((len(seeds), 0), np.int64)
-  draw = jax.jit(jax.vmap(lambda s: metrics.null_shifts(jax.random.fold_in(prng.key(s), NULL_SALT), n_shifts, length)))
-  return np.asarray(draw(np.asarray(seeds, np.uint32)), np.int64)
+  return np.asarray(_shift_draw(n_shifts, length)(np.asarray(seeds, np.uint32)), np.int64)
 
 
 def of_cohort(record: np.ndarray, seeds, bins: int, n_shifts: int) -> Finals:

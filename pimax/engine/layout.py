@@ -145,6 +145,11 @@ def run_params(plan: Plan, flat: Flat) -> dict:
     for place in flat.places:
       spec = plan.cohorts[place.cohort]
       runs += spec.padded_runs[d * place.runs:(d + 1) * place.runs]
+  return params_of(runs)
+
+
+def params_of(runs) -> dict:
+  """Host (NumPy) RunParams fields of ``runs`` (config.Run), in their order."""
   col = lambda f, dtype: np.asarray([f(r) for r in runs], dtype)
   return dict(schedule=col(lambda r: schedules.index(r.learning.schedule), np.int32),
               eta0=col(lambda r: r.learning.eta0, np.float32),

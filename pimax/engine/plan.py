@@ -34,7 +34,7 @@ class Sizes:
 
 
 @dataclasses.dataclass(frozen=True)
-class CohortSpec:
+class CohortSpec(cfg.CohortShape):
   index: int
   robots: int
   control: str
@@ -44,21 +44,6 @@ class CohortSpec:
   points: tuple  # distinct ChainParams of the cohort, in order of first appearance
   point_of: tuple  # (padded,) index into points of each (padded) run
   sizes: Sizes
-
-  @property
-  def n_ctrl(self) -> int:
-    """Controllers per run: one per wheel (split) or per robot (combined)."""
-    return cfg.controllers(self.robots, self.control)
-
-  @property
-  def n_states(self) -> int:
-    """Sensor states (= actions) per controller: b (split) or b^2 (combined)."""
-    return cfg.sensor_states(self.control, self.bins)
-
-  @property
-  def label(self) -> str:
-    """'r-c' (robots-controllers), with '/b<bins>' where bins != 4: '1-2', '3-3', '1-2/b8'."""
-    return cfg.label(self.robots, self.control, self.bins)
 
   @property
   def size(self) -> int:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import pathlib
 
 import numpy as np
@@ -18,7 +17,7 @@ class NotResults(ValueError):
 
 
 @dataclasses.dataclass(frozen=True)
-class CohortInfo:
+class CohortInfo(cfg.CohortShape):
   """One cohort as config.json records it: its static shape and its runs."""
 
   index: int
@@ -26,28 +25,6 @@ class CohortInfo:
   control: str
   bins: int
   runs: tuple  # config.Run, in run order
-
-  @property
-  def key(self) -> tuple:
-    """(robots, control, bins): the configuration, as `config.Run.cohort_key` names it."""
-    return (self.robots, self.control, self.bins)
-
-  @property
-  def label(self) -> str:
-    return cfg.label(*self.key)
-
-  @property
-  def n_ctrl(self) -> int:
-    return cfg.controllers(self.robots, self.control)
-
-  @property
-  def n_states(self) -> int:
-    return cfg.sensor_states(self.control, self.bins)
-
-  @property
-  def bound(self) -> float:
-    """The intrinsic-PI bound of one controller: log2 S."""
-    return math.log2(self.n_states)
 
   @property
   def size(self) -> int:
