@@ -114,7 +114,9 @@ def _report(args) -> int:
 
 def _animate(args) -> int:
   from pimax.report import animate
-  path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps, frames=args.frames, still=args.still)
+  print(f"animate: reading {args.dir}'s analysis run", file=sys.stderr, flush=True)
+  path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps, frames=args.frames, still=args.still,
+                         progress=True)
   print(f"wrote {path}")
   return 0
 
@@ -210,8 +212,9 @@ def check_out(out: pathlib.Path, exp) -> None:
 
 
 def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = False) -> int:
-  """Imports JAX and the engine, runs ``call(api)``, prints the run's table; Ctrl-C, in any
-  phase, ends it with exit code 130 and the step that is safe (`pimax.stopper`)."""
+  """Imports JAX and the engine, runs ``call(api)``, prints the run's table; SIGINT (Ctrl-C) or
+  SIGTERM, in any phase, ends it with exit code 130 or 143 and the step that is safe
+  (`pimax.stopper`: at the end of the chunk once the run is under way)."""
   from pimax import stopper
   stopper.watch(out, steps, resume, _prog())
   _maybe_distributed()
@@ -219,8 +222,8 @@ def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = Fa
   try:
     plan, rows, timing = call(api)
   except loop.Interrupted as e:
-    print(stopper.message(e.out, steps, resume, _prog()), file=sys.stderr)
-    return EXIT_INTERRUPTED
+    print(stopper.message(e.out, steps, resume, _prog(), e.signum), file=sys.stderr)
+    return stopper.exit_code(e.signum)
   _table(plan, rows, timing, out)
   return 0
 

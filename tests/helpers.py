@@ -94,7 +94,36 @@ def interrupt_after_checkpoint(config_path, out, sig, step=400, extra=(), timeou
   return proc.returncode, stdout, stderr
 
 
-SIGKILL, SIGINT = signal.SIGKILL, signal.SIGINT
+def signal_once_running(config_path, out, sigs, extra=(), timeout=300):
+  """Starts `pimax run CONFIG --out OUT` with its progress bar on stderr, waits until the bar
+  says the program is compiled (the first chunk has ended), sends ``sigs`` one by one, each
+  after the last was announced (signals sent back to back merge into one), and returns
+  (returncode, stdout, stderr)."""
+  import threading
+  proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(config_path), "--out", str(out), *extra],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+  err, grew = [], threading.Condition()
+
+  def read():
+    while chunk := os.read(proc.stderr.fileno(), 4096):
+      with grew:
+        err.append(chunk)
+        grew.notify_all()
+  reader = threading.Thread(target=read, daemon=True)
+  reader.start()
+  for i, (text, sig) in enumerate(zip([b"compiled in", *[b"stopping at the end of this chunk"] * len(sigs)], sigs)):
+    with grew:
+      if not grew.wait_for(lambda: b"".join(err).count(text) > (i > 1), timeout):
+        proc.kill()
+        raise AssertionError(f"the run never said {text!r}: " + b"".join(err).decode())
+    os.kill(proc.pid, sig)
+  stdout = proc.stdout.read()
+  proc.wait(timeout=120)
+  reader.join(10)
+  return proc.returncode, stdout.decode(), b"".join(err).decode()
+
+
+SIGKILL, SIGINT, SIGTERM = signal.SIGKILL, signal.SIGINT, signal.SIGTERM
 
 
 def host_saveable(engine, state) -> list[dict]:

@@ -8,7 +8,8 @@ import sys
 import pytest
 
 import pimax
-from tests.helpers import DEFAULT, ROOT, SIGINT, assert_same_results, cli_run, interrupt_after_checkpoint
+from tests.helpers import (DEFAULT, ROOT, SIGINT, SIGTERM, assert_same_results, cli_run, interrupt_after_checkpoint,
+                           signal_once_running)
 
 
 def _one_line_error(proc, text):
@@ -162,13 +163,59 @@ def test_ctrl_c_stops_cleanly_and_resume_is_bit_identical(long_toy, tmp_path):
   out = tmp_path / "stopped"
   rc, stdout, stderr = interrupt_after_checkpoint(cfg, out, SIGINT)
   assert rc == 130, stdout + stderr
-  line = stderr.strip()
-  assert "Traceback" not in stderr and line.count("\n") == 0, stderr
+  first, line = stderr.strip().splitlines()  # the stop at the chunk's end is announced, then done
+  assert "Traceback" not in stderr and first.startswith("pimax: SIGINT: stopping at the end of this chunk"), stderr
   assert line.startswith("pimax: interrupted; step ") and f"is saved: `pimax resume {out}`" in line
   assert not (out / "summary.csv").exists()
   res = cli_run("resume", out, "--quiet")
   assert res.returncode == 0, res.stdout + res.stderr
   assert_same_results(out, ref)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [SIGINT, SIGTERM])
+def test_a_signal_saves_the_chunk_in_progress_and_resume_is_bit_identical(long_toy, tmp_path, sig):
+  """No checkpoint is due before the end (checkpoint_every = steps): SIGINT or SIGTERM once the
+  run is under way still saves the step its chunk ends at, exits 128 + the signal, and resume
+  gives the uninterrupted run's results."""
+  cfg, ref = long_toy
+  out = tmp_path / "stopped"
+  rc, _, stderr = signal_once_running(cfg, out, [sig], extra=["--set", "checkpoint_every=2000"])
+  assert rc == 128 + sig, stderr
+  assert "Traceback" not in stderr and "stopping at the end of this chunk" in stderr, stderr
+  saved = [int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit()]
+  assert len(saved) == 1 and 0 < saved[0] < 2000 and saved[0] % 200 == 0, saved
+  what = "interrupted" if sig == SIGINT else "stopped by SIGTERM"
+  assert stderr.strip().splitlines()[-1] == (
+      f"pimax: {what}; step {saved[0]:,} is saved: `pimax resume {out}` continues from it")
+  res = cli_run("resume", out, "--quiet")
+  assert res.returncode == 0, res.stdout + res.stderr
+  assert_same_results(out, ref)
+
+
+@pytest.mark.slow
+def test_the_chunk_length_changes_no_bit(long_toy, tmp_path):
+  """Chunks of 1000 steps give the 200-step chunks' results bit for bit: the chunk sets how
+  long a signal waits, not the numbers (with the metrics windows fixed, as a file's defaults are
+  for any chunk that is a multiple of 1000)."""
+  cfg, ref = long_toy
+  out = tmp_path / "long-chunks"
+  proc = cli_run("run", cfg, "--out", out, "--quiet", "--set", "chunk=1000", "--set", "checkpoint_every=1000")
+  assert proc.returncode == 0, proc.stdout + proc.stderr
+  assert_same_results(out, ref)
+
+
+@pytest.mark.slow
+def test_a_second_signal_stops_at_once(long_toy, tmp_path):
+  """A second signal does not wait for the chunk (here 1000 steps, 1 s or more): nothing is saved."""
+  cfg, _ = long_toy
+  out = tmp_path / "twice"
+  rc, _, stderr = signal_once_running(cfg, out, [SIGINT, SIGINT],
+                                      extra=["--set", "checkpoint_every=2000", "--set", "chunk=1000"])
+  assert rc == 130 and "Traceback" not in stderr, stderr
+  assert stderr.strip().splitlines()[-1] == (
+      "pimax: interrupted before the first checkpoint; rerun the same `pimax run` command to start again")
+  assert not (out / "checkpoints").is_dir() or not [p for p in (out / "checkpoints").iterdir() if p.name.isdigit()]
 
 
 @pytest.mark.slow
@@ -252,12 +299,15 @@ def test_ctrl_c_while_the_results_are_written_is_finished_by_resume(long_toy, tm
 
 
 def test_the_ctrl_c_watch_undoes_itself(tmp_path):
-  """`stopper.watch` takes SIGINT and the wakeup fd; its undo puts both back as they were."""
+  """`stopper.watch` takes SIGINT, SIGTERM and the wakeup fd; its undo puts all back as they were."""
   import signal
   from pimax import stopper
-  before = signal.getsignal(signal.SIGINT)
+  before = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
   undo = stopper.watch(tmp_path, 10)
-  assert signal.getsignal(signal.SIGINT) is not before
+  assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] != before
+  stopper.arm(200, 200, 1.0)
+  assert stopper.requested() is None and stopper.disarm() is None
   undo()
-  assert signal.getsignal(signal.SIGINT) is before
+  assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == before
+  assert stopper.requested() is None  # no watch in force: library use keeps KeyboardInterrupt
   assert signal.set_wakeup_fd(-1) == -1  # none was set before the watch, and none is now

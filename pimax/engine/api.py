@@ -129,6 +129,9 @@ def _loop_and_finish(engine: program.Engine, state: program.State, out: pathlib.
   clock.lap("build_s")
   state, streams, timing = loop.run(engine, state, out, start, quiet, seg)
   clock.lap("run_s")
+  if not quiet and sharding.is_writer():  # a few seconds more (the recorded PI's null compiles): say so
+    print(f"{engine.plan.exp.name}: writing the results (final arrays, recorded PI and its null, files, figure)",
+          file=sys.stderr, flush=True)
   rows = _finish(engine, state, streams, out, meta, clock)
   timing = dict(timing, phases_s=dict(clock.phases))
   if sharding.is_writer():

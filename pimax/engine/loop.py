@@ -1,4 +1,4 @@
-"""The host loop: chunk after chunk, a progress bar, checkpoints, a clean stop on Ctrl-C.
+"""The host loop: chunk after chunk, a progress bar, checkpoints, a clean stop on a signal.
 
 It only drives: all the work is in the engine's compiled programs, and turning the final
 state into results is `pimax.results`' job.
@@ -7,6 +7,7 @@ state into results is `pimax.results`' job.
 from __future__ import annotations
 
 import pathlib
+import signal
 import sys
 import time
 
@@ -14,15 +15,16 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from pimax import results
+from pimax import results, stopper
 from pimax.engine import checkpoint, program, sharding
 
 
 class Interrupted(Exception):
-  """Ctrl-C during a run: carries the last step saved in a finished checkpoint (None: none)."""
+  """A signal during a run: carries the last step saved in a finished checkpoint (None: none)
+  and the signal (SIGINT for a KeyboardInterrupt)."""
 
-  def __init__(self, out: pathlib.Path, step: int | None):
-    self.out, self.step = out, step
+  def __init__(self, out: pathlib.Path, step: int | None, signum: int = signal.SIGINT):
+    self.out, self.step, self.signum = out, step, signum
     super().__init__(f"interrupted in {out}")
 
 
@@ -63,8 +65,10 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   DIR/timing.json. The time spent handing checkpoints to orbax and waiting for them is added to
   ``segment["phases_s"]["checkpoints_s"]``.
 
-  Returns (state, streams per cohort or None, timing). On Ctrl-C, waits for a checkpoint
-  being written and raises `Interrupted` naming the last finished one.
+  Returns (state, streams per cohort or None, timing). Under `stopper.watch` (the command
+  line), a SIGINT or SIGTERM after the first chunk ends the loop at the end of its chunk with a
+  checkpoint of that step; otherwise Ctrl-C waits for a checkpoint being written. Either way
+  it raises `Interrupted` naming the last finished checkpoint.
   """
   exp, plan = engine.plan.exp, engine.plan
   mngr = checkpoint.manager(out, exp.keep_checkpoints, exp.keep_period)
@@ -93,6 +97,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
       results.write_timing(out, timing(now))
   try:
     while step < exp.steps:
+      t_chunk = time.perf_counter()
       state, ys = engine.advance(state)
       jax.block_until_ready([st.t for st in state.runs])
       for i, y in enumerate(ys):
@@ -100,20 +105,28 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
           new = sharding.host(y, plan.cohorts[i].size)
           streams[i] = new if streams[i] is None else jax.tree.map(lambda a, b: np.concatenate([a, b], 1), streams[i], new)
       step += exp.chunk
-      if t_warm is None:
-        t_warm = time.perf_counter()
+      first, now = t_warm is None, time.perf_counter()
+      t_warm = now if first else t_warm
+      signum = stopper.disarm() if step == exp.steps else stopper.requested()  # after the last, a signal is at once
+      if step % exp.checkpoint_every == 0 or step == exp.steps or signum is not None:
+        saving(checkpoint.save, mngr, step, engine, state)
+        record(step)
+      if signum is not None:
+        saving(mngr.wait_until_finished)
+        raise Interrupted(pathlib.Path(out), step, signum)
+      if step < exp.steps and jax.process_count() == 1:
+        stopper.arm(step, exp.chunk, None if first else now - t_chunk)  # the first includes compilation
+      if first:
         bar.warm(step, t_warm - t_start, len(plan.cohorts))
       else:
         bar.chunk(step, t_warm)
-      if step % exp.checkpoint_every == 0 or step == exp.steps:
-        saving(checkpoint.save, mngr, step, engine, state)
-        record(step)
     saving(mngr.wait_until_finished)
   except KeyboardInterrupt:
     mngr.wait_until_finished()
     have = checkpoint.steps(out)
     raise Interrupted(pathlib.Path(out), have[-1] if have else None) from None
   finally:
+    stopper.disarm()
     mngr.close()
     bar.close()
   return state, streams, timing(step)

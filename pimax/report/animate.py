@@ -10,6 +10,7 @@ Matplotlib draws it (Pillow writes the GIF): no OpenGL needed.
 from __future__ import annotations
 
 import pathlib
+import sys
 
 import numpy as np
 
@@ -21,10 +22,11 @@ GIF_DPI = 56  # with the default 40 frames, results/paper's six panels come to u
 
 
 def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 30.0, fps: int = 6,
-            frames: int = 40, view: float = 1.6, still: float | None = None) -> pathlib.Path:
+            frames: int = 40, view: float = 1.6, still: float | None = None, progress: bool = False) -> pathlib.Path:
   """Writes the GIF (default DIR/figures/chains.gif): ``seconds`` of simulated time in
   ``frames`` frames, each panel ``view`` metres wide around its chain; with ``still``, the one
-  frame at ``still`` simulated seconds as a PNG (default DIR/figures/chains.png)."""
+  frame at ``still`` simulated seconds as a PNG (default DIR/figures/chains.png). ``progress``:
+  a bar of the frames drawn on stderr (the command line's)."""
   res = results.load(d)
   analysis = res.analysis()
   if analysis is None:
@@ -95,6 +97,8 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
   out = pathlib.Path(out) if out else res.dir / "figures" / "chains.gif"
   out.parent.mkdir(parents=True, exist_ok=True)
   anim = animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
-  anim.save(out, writer=animation.PillowWriter(fps=fps), dpi=GIF_DPI)
+  from tqdm import tqdm
+  with tqdm(total=len(idx), unit="frame", desc=f"animate: {out}", file=sys.stderr, disable=not progress) as bar:
+    anim.save(out, writer=animation.PillowWriter(fps=fps), dpi=GIF_DPI, progress_callback=lambda i, n: bar.update())
   plt.close(fig)
   return out
