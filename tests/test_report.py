@@ -13,7 +13,7 @@ from pimax import config, results
 from pimax.engine.finals import Finals
 from pimax.rule import LearnerState
 from pimax.engine import api
-from pimax.report import animate, figures, report
+from pimax.report import animate, figures, report, stats
 from tests.helpers import TOY, npz
 
 LOGS = 4
@@ -103,6 +103,27 @@ def test_a_physics_sweep_is_reported_per_point_and_an_analysis_run_for_explorati
   assert labels[:2] == ["1-2, torque_limit=0.002", "1-2, torque_limit=0.004"] and len(labels) == 8
   frozen = report.findings(_synthetic(tmp_path / "d", frozen=True))
   assert {f["finding"][:2] for f in frozen} == {"3:"}
+
+
+def test_a_comparison_repeated_over_a_sweeps_points_is_corrected_by_holm(tmp_path):
+  """One family per comparison over the points: its Holm p, and a reading that says whether the
+  correction keeps it and, where the test fails, "not shown" with the seed count."""
+  res = _synthetic(tmp_path / "h", torque=[0.002, 0.004, 0.008])
+  found = report.findings(res)
+  three = [f for f in found if f["finding"].startswith("3: 1-2 explores more than 1-1")]
+  assert len(three) == 3 and {f["family_size"] for f in three} == {3}
+  np.testing.assert_allclose([f["p_holm"] for f in three], stats.holm([f["p_value"] for f in three]))
+  one = [f for f in found if f["finding"].startswith("1:")]
+  assert [f["held"] for f in one] == [True, False, False]
+  assert [report.verdict(f, 8) for f in one][1:] == ["not shown (8 seeds)"] * 2
+  f = dict(three[0], held=True, held_holm=False)
+  assert report.verdict(f, 8) == "held alone, not under Holm over 3"
+  assert report.verdict(dict(f, held_holm=True), 8) == "**held**, also under Holm over 3"
+  from pimax import cli
+  assert cli.main(["report", str(res.dir)]) == 0
+  md = (res.dir / "report.md").read_text()
+  assert "| finding | test | reading | result | p | Holm p (of) |" in md and "not shown (8 seeds)" in md
+  assert f"| {report._fmt_p(three[0]['p_holm'])} (3) |" in md
 
 
 def test_findings_come_in_the_order_of_the_swept_values(tmp_path):

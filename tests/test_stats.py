@@ -50,3 +50,19 @@ def test_t_greater_and_mean_ci():
   _, h400 = stats.mean_ci(rng.normal(0, 1, 400))
   assert h400 == pytest.approx(h100 / 2, rel=0.25)
   assert stats.mean_sd([1.0, 2.0, 3.0, np.nan]) == "2.000 ± 1.000"
+
+
+def test_holm_adjusts_as_the_step_down_definition_says():
+  p = [0.01, 0.04, 0.03, 0.005, float("nan")]
+  # sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1, each at least the one before
+  np.testing.assert_allclose(stats.holm(p)[:4], [0.03, 0.06, 0.06, 0.02])
+  assert np.isnan(stats.holm(p)[4])
+  rng = np.random.default_rng(1)
+  for _ in range(200):  # rejections at alpha match the sequential procedure
+    q = rng.uniform(0, 0.1, rng.integers(1, 8))
+    rejected, m = set(), len(q)
+    for i, k in enumerate(np.argsort(q)):
+      if q[k] >= 0.05 / (m - i):
+        break
+      rejected.add(int(k))
+    assert {int(k) for k in np.flatnonzero(stats.holm(q) < 0.05)} == rejected

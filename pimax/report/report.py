@@ -76,9 +76,37 @@ def _by_value(key):
   return (bins, tuple((k, num(v)) for k, v in values))
 
 
-def _finding(name, test, held, statistic=None, p_value=None, ci=None, summary="", **detail):
+def _finding(name, test, held, statistic=None, p_value=None, ci=None, summary="", family=None, **detail):
+  """One finding; ``family``: the same comparison at every point and bin count of a sweep (default:
+  the name), the set Holm's correction runs over (`corrected`)."""
   return dict(finding=name, test=test, held=bool(held), statistic=statistic, p_value=p_value, ci=ci,
-              summary=summary, detail=detail)
+              summary=summary, family=family or name, detail=detail)
+
+
+def corrected(found: list[dict]) -> list[dict]:
+  """Each finding with ``p_holm`` (Holm's step-down correction over its family, the same
+  comparison at each point of the sweep), ``family_size`` and ``held_holm`` (held, and still so
+  with the corrected p)."""
+  out = [dict(f) for f in found]
+  for fam in dict.fromkeys(f["family"] for f in out):
+    members = [f for f in out if f["family"] == fam]
+    adjusted = stats.holm([np.nan if f["p_value"] is None else f["p_value"] for f in members])
+    for f, p in zip(members, adjusted):
+      f["p_holm"] = None if not np.isfinite(p) else float(p)
+      f["family_size"] = len(members)
+      f["held_holm"] = bool(f["held"] and (len(members) == 1 or (f["p_holm"] is not None and f["p_holm"] < ALPHA)))
+  return out
+
+
+def verdict(f: dict, seeds: int) -> str:
+  """A finding's reading: held (and whether Holm's correction over its family keeps it), or not
+  shown with these seeds, which is not the same as absent."""
+  if not f["held"]:
+    return f"not shown ({seeds} seeds)"
+  if f.get("family_size", 1) == 1:
+    return "**held**"
+  return (f"**held**, also under Holm over {f['family_size']}" if f["held_holm"]
+          else f"held alone, not under Holm over {f['family_size']}")
 
 
 def _fmt_p(p) -> str:
@@ -106,7 +134,8 @@ def findings(res: results.Results, incremental: results.Results | None = None) -
           f"1: the rule raises the intrinsic PI in every configuration{sfx}",
           f"one-sided Mann-Whitney U per configuration, final vs first logged PI over seeds; held if every p < "
           f"{ALPHA}", all(p < ALPHA for _, p in tests.values()), statistic=worst[1][0], p_value=worst[1][1],
-          summary=f"largest p {_fmt_p(worst[1][1])} ({worst[0]})", p_by_config={k: v[1] for k, v in tests.items()}))
+          summary=f"largest p {_fmt_p(worst[1][1])} ({worst[0]})", p_by_config={k: v[1] for k, v in tests.items()},
+          family="1"))
       # 2. 1-2 gets close to its bound.
       single = find(1, "split")
       if single is not None:
@@ -117,7 +146,7 @@ def findings(res: results.Results, incremental: results.Results | None = None) -
             f"2: the single robot with split control ({single.cohort.label}) gets close to its bound log2 {b}{sfx}",
             "mean final PI / bound over seeds: held if the lower end of its 95 % bootstrap CI >= 0.9 "
             "(p: one-sided t test of mean > 0.9)", lo >= 0.9, statistic=float(np.nanmean(frac)), p_value=p,
-            ci=[lo, hi], summary=f"{np.nanmean(frac):.1%} of the bound, 95 % CI [{lo:.1%}, {hi:.1%}]"))
+            ci=[lo, hi], summary=f"{np.nanmean(frac):.1%} of the bound, 95 % CI [{lo:.1%}, {hi:.1%}]", family="2"))
     # 3. Split beats combined; longer split chains explore better than a single robot.
     pairs = [((r, "split"), (r, "combined")) for r in res.robots]
     pairs += [((r, "split"), (1, "split")) for r in res.robots if r > 1]
@@ -130,10 +159,11 @@ def findings(res: results.Results, incremental: results.Results | None = None) -
       out.append(_finding(
           f"3: {a.cohort.label} explores more than {bb.cohort.label} (windowed coverage entropy){sfx}",
           f"one-sided Mann-Whitney U over seeds; held if p < {ALPHA}", p < ALPHA, statistic=u, p_value=p,
-          summary=f"medians {np.nanmedian(x):.2f} vs {np.nanmedian(y):.2f} bits, p {_fmt_p(p)}"))
+          summary=f"medians {np.nanmedian(x):.2f} vs {np.nanmedian(y):.2f} bits, p {_fmt_p(p)}",
+          family=f"3: {ra}-{ca} vs {rb}-{cb}"))
   if incremental is not None and learned:
     out += _finding_4(res, incremental)
-  return out
+  return corrected(out)
 
 
 def _finding_4(res: results.Results, inc: results.Results) -> list[dict]:
@@ -190,7 +220,7 @@ def upscaling(upscaled: results.Results, scratch: results.Results) -> list[dict]
           f"'held' means the upscaled runs are higher at p < {ALPHA}", p < ALPHA and np.nanmedian(x) > np.nanmedian(y),
           p_value=p, summary=f"medians {np.nanmedian(x):.3f} vs {np.nanmedian(y):.3f}, p {_fmt_p(p)}",
           total_steps_upscaled=total_up, total_steps_scratch=scratch.exp.steps))
-  return out
+  return corrected(out)
 
 
 def table(res: results.Results) -> str:
@@ -299,10 +329,16 @@ def _markdown(res: results.Results, parts: list, found: list, made: list, joined
         f"{min(res.exp.metrics.record_window, steps):,} steps; each beside its null: the same estimator with the "
         f"pairing broken ({res.exp.metrics.null_shifts} circular shifts), i.e. that estimator's bias. "
         + estimators_note(parts), "",
-        "## Findings", "", "| finding | test | held | result | p |", "|---|---|---|---|---|"]
+        "## Findings", "",
+        f"Each finding names its test, at α = {ALPHA}. Where a sweep repeats a comparison at several points "
+        "(bin counts, physics values), Holm's step-down correction runs over those points (the last column, of "
+        "how many); a claim about one point needs it, a claim that holds at every point does not. "
+        f"'Not shown' means the test did not reach α with {res.exp.seeds} seeds: not that the effect is absent.", "",
+        "| finding | test | reading | result | p | Holm p (of) |", "|---|---|---|---|---|---|"]
   for f in found:
-    md.append(f"| {f['finding']} | {f['test']} | {'**held**' if f['held'] else 'not held'} | {f['summary']} | "
-              f"{_fmt_p(f['p_value'])} |")
+    holm = "" if f.get("family_size", 1) == 1 else f"{_fmt_p(f.get('p_holm'))} ({f['family_size']})"
+    md.append(f"| {f['finding']} | {f['test']} | {verdict(f, res.exp.seeds)} | {f['summary']} | "
+              f"{_fmt_p(f['p_value'])} | {holm} |")
   md += ["", "## Figures", ""] + [f"![{m}](figures/{m})" for m in made]
   return "\n".join(md) + "\n"
 

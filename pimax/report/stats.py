@@ -88,3 +88,18 @@ def mean_sd(x, digits: int = 3) -> str:
   if not len(x):
     return "n/a"
   return f"{x.mean():.{digits}f} ± {sd(x):.{digits}f}"
+
+
+def holm(p_values) -> np.ndarray:
+  """Holm's step-down adjusted p-values of one family of tests (NaN stays NaN and is left out
+  of the family): the family-wise error stays <= alpha when every adjusted p < alpha is held."""
+  p = np.asarray(p_values, float)
+  out = np.full(p.shape, np.nan)
+  ok = np.flatnonzero(np.isfinite(p))
+  order = ok[np.argsort(p[ok], kind="stable")]
+  m = len(order)
+  running = 0.0
+  for i, k in enumerate(order):
+    running = max(running, min(1.0, (m - i) * p[k]))
+    out[k] = running
+  return out
