@@ -114,7 +114,6 @@ def _report(args) -> int:
 
 def _animate(args) -> int:
   from pimax.report import animate
-  print(f"animate: reading {args.dir}'s analysis run", file=sys.stderr, flush=True)
   path = animate.animate(args.dir, args.out, seconds=args.seconds, fps=args.fps, frames=args.frames, still=args.still,
                          progress=True)
   print(f"wrote {path}")

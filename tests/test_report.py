@@ -311,9 +311,11 @@ def test_report_of_the_toy_finds_for_3_bins_and_draws_transients(studied):
   assert "| 1-2/b3 | 2 |" in md and "![transients.png](figures/transients.png)" in md
 
 
-def test_animation_and_still_of_the_learned_chains(studied, tmp_path):
+def test_animation_and_still_of_the_learned_chains(studied, tmp_path, capsys):
   out, _ = studied
-  gif = animate.animate(out, tmp_path / "chains.gif", seconds=5.0, frames=10)
+  gif = animate.animate(out, tmp_path / "chains.gif", seconds=5.0, frames=10, progress=True)
+  err = capsys.readouterr().err  # the command line's: a line, then a bar of the frames
+  assert f"animate: 2 panels from {out}/analysis, 10 frames (5 simulated s)" in err and "10/10" in err, err
   data = gif.read_bytes()
   assert data[:6] in (b"GIF89a", b"GIF87a") and len(data) > 10_000
   png = animate.animate(out, tmp_path / "still.png", still=3.0)

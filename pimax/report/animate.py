@@ -97,6 +97,9 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
   out = pathlib.Path(out) if out else res.dir / "figures" / "chains.gif"
   out.parent.mkdir(parents=True, exist_ok=True)
   anim = animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
+  if progress:
+    print(f"animate: {n} panels from {d}/analysis, {len(idx)} frames ({steps * dt:g} simulated s)", file=sys.stderr,
+          flush=True)
   from tqdm import tqdm
   with tqdm(total=len(idx), unit="frame", desc=f"animate: {out}", file=sys.stderr, disable=not progress) as bar:
     anim.save(out, writer=animation.PillowWriter(fps=fps), dpi=GIF_DPI, progress_callback=lambda i, n: bar.update())
