@@ -60,6 +60,7 @@ class RunState:
   t: jax.Array  # () int32 control steps done
   failed_at: jax.Array  # () int32 step of the first NaN / blow-up, -1 if none
   pi_log: jax.Array  # (logs, C) float32 intrinsic PI per controller
+  j_log: jax.Array  # (logs, C) float32 J (the PI at the model chain's stationary p) per controller
   cov_counts: jax.Array  # (G*G,) int32 visits of the centre robot per patch
   cov_log: jax.Array  # (logs,) float32 coverage entropy
   win_counts: jax.Array  # (G*G,) int32 visits within the current window
@@ -94,7 +95,7 @@ def init(spec: CohortSpec, exp: cfg.Experiment, params: RunParams, sensors) -> R
       learner=jax.vmap(lambda _: rule.init(S, S))(jnp.arange(C)),
       s=states_of(spec, M.bin_index(sensors, spec.bins)), key=jax.random.key(params.seed),
       t=jnp.int32(0), failed_at=jnp.int32(-1),
-      pi_log=jnp.full((z.logs, C), jnp.nan, jnp.float32),
+      pi_log=jnp.full((z.logs, C), jnp.nan, jnp.float32), j_log=jnp.full((z.logs, C), jnp.nan, jnp.float32),
       cov_counts=jnp.zeros((g * g,), jnp.int32), cov_log=jnp.full((z.logs,), jnp.nan, jnp.float32),
       win_counts=jnp.zeros((g * g,), jnp.int32), win_log=jnp.full((z.windows,), jnp.nan, jnp.float32),
       traj_head=jnp.full((z.head, 2), jnp.nan, jnp.float32),
@@ -126,7 +127,7 @@ def learn(spec: CohortSpec, exp: cfg.Experiment, params: RunParams, st: RunState
     learner = st.learner
   else:
     eta = schedules.eta(params.schedule, st.learner.n[0] + 1, params.eta0, params.eta_min, params.k0)
-    learner = blocked(lambda l, s, a, t: rule.update(l, s, a, t, eta, params.floor),
+    learner = blocked(lambda l, s, a, t: rule.update(l, s, a, t, eta, params.floor, gradient=exp.learning.gradient),
                       rule_block(spec.n_states))(st.learner, st.s, a, s_next)
   keep = lambda new, old: jax.tree.map(lambda x, y: jnp.where(failed, y, x), new, old)
   t = st.t
@@ -164,8 +165,9 @@ def log(spec: CohortSpec, exp: cfg.Experiment, st: RunState) -> RunState:
   li = st.t // m.log_every - 1
   ok = st.failed_at < 0
   pi = blocked(rule.intrinsic_pi, rule_block(spec.n_states))(st.learner)
+  j = blocked(lambda l: rule.j_of(l.delta, l.alpha), rule_block(spec.n_states))(st.learner)
   entropy = lambda counts: blocked(M.entropy_of_counts, RUN_BLOCK)(counts[None])[0]
-  st = st.replace(pi_log=st.pi_log.at[li].set(jnp.where(ok, pi, jnp.nan)),
+  st = st.replace(pi_log=st.pi_log.at[li].set(jnp.where(ok, pi, jnp.nan)), j_log=st.j_log.at[li].set(jnp.where(ok, j, jnp.nan)),
                   cov_log=st.cov_log.at[li].set(jnp.where(ok, entropy(st.cov_counts), jnp.nan)))
   end = (st.t % m.coverage_window) == 0
   wi = jnp.clip(st.t // m.coverage_window - 1, 0, z.windows - 1)

@@ -304,3 +304,32 @@ def test_a_checkpoint_written_before_savedcohort_restores_and_resumes(tmp_path):
   res = results.load(d)
   assert len(res.rows) == 4 and all(r["status"] == "ok" for r in res.rows)
   assert checkpoint.steps(d) == [200, 400] and int(checkpoint.restore_host(d)[1][0].t.min()) == 400
+
+
+@pytest.mark.slow
+def test_the_exact_gradient_runs_end_to_end_logs_j_and_resumes_bitwise(tmp_path):
+  """learning.gradient = "exact" through the engine: other policies than the paper's gradient
+  from the same seeds, J logged as the model's stationary PI of the learner (rule.j_of), and a
+  resume from the mid-run checkpoint bit for bit."""
+  from pimax import rule
+  data = dict(TOY, name="exact", steps=400, chunk=200, checkpoint_every=200, learning=dict(gradient="exact"))
+  exact, paper = tmp_path / "exact", tmp_path / "paper"
+  api.run(config.from_dict(data), exact, quiet=True)
+  api.run(config.from_dict(dict(data, learning={})), paper, quiet=True)
+  assert json.loads((exact / "config.json").read_text())["experiment"]["learning"]["gradient"] == "exact"
+  for c in range(2):
+    z, zp = npz(exact / f"cohort_{c}.npz"), npz(paper / f"cohort_{c}.npz")
+    assert not np.array_equal(z["alpha"], zp["alpha"])
+    j = np.asarray(jax.vmap(jax.vmap(rule.j_of))(jnp.asarray(z["delta"]), jnp.asarray(z["alpha"])))
+    np.testing.assert_allclose(z["pi_at_stationary"][:, -1], j, rtol=1e-5)
+    assert np.isfinite(z["pi_at_stationary"]).all() and np.isfinite(zp["pi_at_stationary"]).all()
+  rows = results.load(exact).rows
+  assert all(np.isfinite(r["pi_at_stationary_final"]) for r in rows)
+  resumed = tmp_path / "resumed"
+  shutil.copytree(exact, resumed)
+  for f in ("summary.csv", "cohort_0.npz", "cohort_1.npz"):
+    (resumed / f).unlink()
+  shutil.rmtree(resumed / "checkpoints" / "400")
+  assert checkpoint.steps(resumed) == [200]
+  api.resume(resumed, quiet=True)
+  assert_same_results(resumed, exact)

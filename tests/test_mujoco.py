@@ -25,12 +25,13 @@ FLAT = dict(TOY, robots=[1, 2], control=["split", "combined"], seeds=3, steps=T,
 
 
 @pytest.mark.slow  # compiles five programs
-def test_flat_learning_is_bitwise_the_per_cohort_step():
+@pytest.mark.parametrize("gradient", ["paper", "exact"])
+def test_flat_learning_is_bitwise_the_per_cohort_step(gradient):
   """Four cohorts (split and combined, 1 and 2 robots) with swept schedules and sensor noise,
   driven by the same made-up sensors and positions for 60 steps (one run of each cohort failing
-  at step 30): the flat batches give every learner, state, log and buffer, and every action,
-  bit for bit as the per-cohort step does."""
-  exp = config.from_dict(FLAT)
+  at step 30): the flat batches give every learner, state, log (intrinsic PI and J) and buffer,
+  and every action, bit for bit as the per-cohort step does, with either gradient."""
+  exp = config.from_dict(dict(FLAT, learning=dict(FLAT["learning"], gradient=gradient)))
   plan = plan_mod.make_plan(exp)
   flat = layout.layout(plan, range(len(plan.cohorts)))
   fp = layout.RunParams(**{k: jnp.asarray(v) for k, v in layout.run_params(plan, flat).items()})
@@ -68,7 +69,7 @@ def test_flat_learning_is_bitwise_the_per_cohort_step():
     rs0 = jax.vmap(lambda pp, x: percohort.init(spec, exp, pp, x))(p, sens[0])
     rs, (ref_cmd, ref_a) = jax.jit(lambda rs, xs: jax.lax.scan(ref_step, rs, xs))(rs0, (sens, pos, bd, jnp.arange(T)))
     mine = got[pl.cohort]
-    for k in ("s", "t", "failed_at", "pi_log", "cov_counts", "cov_log", "win_counts", "win_log", "traj_head",
+    for k in ("s", "t", "failed_at", "pi_log", "j_log", "cov_counts", "cov_log", "win_counts", "win_log", "traj_head",
               "traj_tail", "record"):
       np.testing.assert_array_equal(mine[k], getattr(rs, k), err_msg=f"{spec.label} {k}")
     for k in ("p", "delta", "alpha", "n", "n_sa"):

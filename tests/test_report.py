@@ -57,7 +57,7 @@ def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0,
     pi = np.linspace(first, last, LOGS).T[:, :, None].repeat(C, -1).astype(np.float32)
     cov = (split_cov if c.control == "split" else combined_cov) + 0.05 * rng.standard_normal((n, LOGS))
     saved.append(SimpleNamespace(  # what results.write reads of a SavedCohort
-        pi_log=pi, cov_log=np.full((n, LOGS), 5.0, np.float32), win_log=cov.astype(np.float32),
+        pi_log=pi, j_log=pi, cov_log=np.full((n, LOGS), 5.0, np.float32), win_log=cov.astype(np.float32),
         traj_head=rng.uniform(-1, 1, (n, 10, 2)).astype(np.float32), traj_tail=rng.uniform(-2, 2, (n, 10, 2)).astype(np.float32),
         cov_counts=np.ones((n, 400), np.int32), failed_at=np.full(n, -1, np.int32),
         learner=LearnerState(alpha=np.full((n, C, S, S), 1.0 / S, np.float32), p=np.full((n, C, S), 1.0 / S),

@@ -11,7 +11,7 @@ import typing
 from typing import Any
 
 from pimax.chain import params as chain_params
-from pimax.config.names import (CONTROL, FUSE, IMPLS, PER_RUN, SCHEDULES, SIMULATORS, ConfigError, _plain, dotted,
+from pimax.config.names import (CONTROL, FUSE, GRADIENTS, IMPLS, PER_RUN, SCHEDULES, SIMULATORS, ConfigError, _plain, dotted,
                                 resolved_params)
 # (An `Experiment` in the annotations is pimax.config.schema's, which imports this module.)
 
@@ -156,6 +156,11 @@ def _validate_learning(exp: Experiment) -> None:
   lr = exp.learning
   if not isinstance(lr.frozen, bool):
     raise ConfigError(f"learning.frozen={_r(lr.frozen)}: must be true or false (it cannot be swept)")
+  if isinstance(lr.gradient, tuple):
+    raise ConfigError(f"learning.gradient={_r(lr.gradient)}: one value per experiment (it is static in the compiled "
+                      f"program, so it cannot be swept); run each as its own directory and `report --with` them")
+  if lr.gradient not in GRADIENTS:
+    raise ConfigError(f"learning.gradient={_r(lr.gradient)}: allowed are {', '.join(GRADIENTS)}")
   n_a = max(exp.bins) ** 2 if "combined" in exp.control else max(exp.bins)
   values = exp.per_run_values()
   for name in PER_RUN:

@@ -11,6 +11,7 @@ CONTROL = ("split", "combined")
 SIMULATORS = ("auto", "mujoco", "mjx")
 IMPLS = ("auto", "jax", "warp")
 FUSE = ("auto", "none", "length", "world")
+GRADIENTS = ("paper", "exact")  # learning.gradient: the study's F, or dJ/dalpha through the stationary p
 LEARNING_SWEEPABLE = ("schedule", "eta_min", "eta0", "k0", "floor")
 # A run's own values (a list of any of them sweeps): the learning schedule and floor, and the
 # sensor noise, which sits at the top level of a file.

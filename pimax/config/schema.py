@@ -25,7 +25,7 @@ __all__ = ["CONTROL", "FUSE", "IMPLS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDUL
 @dataclasses.dataclass(frozen=True)
 class Learning:
   """Learning-rate schedule eta_k and alpha's floor (docs/method.md §1). Any field but `frozen`
-  may be a list: a sweep axis inside one program."""
+  and `gradient` (one program's, docs/method.md §7) may be a list: a sweep axis inside one program."""
 
   schedule: Any = "harmonic"  # harmonic | floored | warm | warm_floored | constant
   eta_min: Any = 1e-3  # floored, warm_floored: eta never below this
@@ -33,6 +33,7 @@ class Learning:
   k0: Any = 1000  # warm, warm_floored: updates at eta0 before the harmonic decay
   floor: Any = 1e-6  # alpha entries are clamped to >= floor and rows renormalised
   frozen: bool = False  # act with the policy, learn nothing (analysis runs, branches)
+  gradient: Any = "paper"  # paper (p held fixed, the study's F) | exact (dJ/dalpha through p = pi); static, not swept
 
   def __post_init__(self):
     for f in dataclasses.fields(self):  # a list given directly is a sweep axis: kept as a tuple

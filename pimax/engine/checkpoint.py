@@ -56,9 +56,13 @@ def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) 
   """(step, per cohort the saved arrays as global arrays). Default step: the latest."""
   step = _step(out, step)
   template = program.abstract_saveable(engine)
+  trees = {f"cohort_{i}": t.to_tree() for i, t in enumerate(template)}
+  path = (pathlib.Path(out) / "checkpoints" / str(step) / "default").absolute()
+  if "j_log" not in dict(ocp.StandardCheckpointHandler().metadata(path)).get("cohort_0", {}):
+    for tree in trees.values():  # written before J was logged: restored without it (`SavedCohort.from_tree`)
+      del tree["j_log"]
   with ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute()) as mngr:
-    restored = mngr.restore(step, args=ocp.args.StandardRestore({f"cohort_{i}": t.to_tree()
-                                                                 for i, t in enumerate(template)}))
+    restored = mngr.restore(step, args=ocp.args.StandardRestore(trees))
   return step, tuple(SavedCohort.from_tree(restored[f"cohort_{i}"]) for i in range(len(template)))
 
 

@@ -24,6 +24,7 @@ into (key, act, noise), the act key into one key per controller), the same metri
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -44,6 +45,7 @@ class RunState:
   learner: tuple  # per part: rule.LearnerState, leading axis (K,) controllers
   s: tuple  # per part: (K,) int32 current sensor state of each controller
   pi_log: tuple  # per part: (K, logs) float32 intrinsic PI of each controller
+  j_log: tuple  # per part: (K, logs) float32 J, the PI at the model chain's stationary p (rule.j_of)
   key: jax.Array  # (N,) PRNG keys
   t: jax.Array  # (N,) int32 control steps done
   failed_at: jax.Array  # (N,) int32 step of the first NaN / blow-up, -1 if none
@@ -78,7 +80,7 @@ def init(flat: Flat, exp: cfg.Experiment, params: RunParams, sensors) -> RunStat
   grid, size = exp.metrics.coverage_grid, _sizes(exp)
   n = flat.runs
   wheel_bins = {}
-  learner, s, pi_log = [], [], []
+  learner, s, pi_log, j_log = [], [], [], []
   for part in flat.parts:
     if part.bins not in wheel_bins:
       wheel_bins[part.bins] = metrics.bin_index(sensors, part.bins)
@@ -86,8 +88,9 @@ def init(flat: Flat, exp: cfg.Experiment, params: RunParams, sensors) -> RunStat
     learner.append(jax.vmap(lambda _: rule.init(part.n_states, part.n_states))(jnp.arange(k)))
     s.append(_sensor_states(part, wheel_bins[part.bins]))
     pi_log.append(jnp.full((k, size.logs), jnp.nan, jnp.float32))
+    j_log.append(jnp.full((k, size.logs), jnp.nan, jnp.float32))
   return RunState(
-      learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), key=jax.vmap(prng.key)(params.seed),
+      learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), j_log=tuple(j_log), key=jax.vmap(prng.key)(params.seed),
       t=jnp.zeros((n,), jnp.int32), failed_at=jnp.full((n,), -1, jnp.int32),
       cov_counts=jnp.zeros((n, grid * grid), jnp.int32), cov_log=jnp.full((n, size.logs), jnp.nan, jnp.float32),
       win_counts=jnp.zeros((n, grid * grid), jnp.int32), win_log=jnp.full((n, size.windows), jnp.nan, jnp.float32),
@@ -157,7 +160,7 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
       # η from the count of the run's controller 0, as a run alone computes it.
       eta = jax.vmap(schedules.eta)(params.schedule[r], l.n[part.first] + 1, params.eta0[r], params.eta_min[r],
                                     params.k0[r])
-      update = blocked(rule.update, rule_block(part.n_states))
+      update = blocked(functools.partial(rule.update, gradient=exp.learning.gradient), rule_block(part.n_states))
       learner.append(update(l, s_now, a, s_next, eta, params.floor[r], live))
     s.append(jnp.where(live, s_next, s_now))
   t = st.t
@@ -199,11 +202,14 @@ def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
   m, size = exp.metrics, _sizes(exp)
   li = st.t // m.log_every - 1
   ok = st.failed_at < 0
-  pi_log = []
-  for part, learner, log_k in zip(flat.parts, st.learner, st.pi_log):
+  pi_log, j_log = [], []
+  put = jax.vmap(lambda row, i, v: row.at[i].set(v))
+  for part, learner, log_k, log_j in zip(flat.parts, st.learner, st.pi_log, st.j_log):
     pi = blocked(rule.intrinsic_pi, rule_block(part.n_states))(learner)
+    j = blocked(lambda l: rule.j_of(l.delta, l.alpha), rule_block(part.n_states))(learner)
     r = part.run
-    pi_log.append(jax.vmap(lambda row, i, v: row.at[i].set(v))(log_k, li[r], jnp.where(ok[r], pi, jnp.nan)))
+    pi_log.append(put(log_k, li[r], jnp.where(ok[r], pi, jnp.nan)))
+    j_log.append(put(log_j, li[r], jnp.where(ok[r], j, jnp.nan)))
   entropy = blocked(metrics.entropy_of_counts, RUN_BLOCK)
   h_cov = entropy(st.cov_counts)
   cov_log = jax.vmap(lambda row, i, v: row.at[i].set(v))(st.cov_log, li, jnp.where(ok, h_cov, jnp.nan))
@@ -211,7 +217,7 @@ def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
   wi = jnp.clip(st.t // m.coverage_window - 1, 0, size.windows - 1)
   h = entropy(st.win_counts)
   win_log = jax.vmap(lambda row, i, v, e: row.at[i].set(jnp.where(e, v, row[i])))(st.win_log, wi, h, end & ok)
-  return st.replace(pi_log=tuple(pi_log), cov_log=cov_log, win_log=win_log,
+  return st.replace(pi_log=tuple(pi_log), j_log=tuple(j_log), cov_log=cov_log, win_log=win_log,
                     win_counts=jnp.where(end[:, None], 0, st.win_counts))
 
 
@@ -220,7 +226,7 @@ def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
 
 def to_cohorts(flat: Flat, st: RunState) -> list[dict]:
   """Per cohort of the program a dict of its local runs' arrays, in the layout of a cohort
-  alone: learner fields (runs, C, ...), s (runs, C), key (runs,) keys, pi_log (runs, logs, C),
+  alone: learner fields (runs, C, ...), s (runs, C), key (runs,) keys, pi_log and j_log (runs, logs, C),
   record (runs, record, 2 r), the run-level arrays (runs, ...)."""
   out = []
   for pl in flat.places:
@@ -230,7 +236,8 @@ def to_cohorts(flat: Flat, st: RunState) -> list[dict]:
     rec = rec.reshape(pl.runs, pl.robots, -1, 2).transpose(0, 2, 1, 3).reshape(pl.runs, -1, 2 * pl.robots)
     out.append(dict(
         learner=jax.tree.map(per_ctrl, st.learner[pl.part]), s=per_ctrl(st.s[pl.part]),
-        pi_log=per_ctrl(st.pi_log[pl.part]).transpose(0, 2, 1), key=st.key[runs], t=st.t[runs],
+        pi_log=per_ctrl(st.pi_log[pl.part]).transpose(0, 2, 1), j_log=per_ctrl(st.j_log[pl.part]).transpose(0, 2, 1),
+        key=st.key[runs], t=st.t[runs],
         failed_at=st.failed_at[runs], cov_counts=st.cov_counts[runs], cov_log=st.cov_log[runs],
         win_counts=st.win_counts[runs], win_log=st.win_log[runs], traj_head=st.traj_head[runs],
         traj_tail=st.traj_tail[runs], record=rec))
@@ -241,7 +248,7 @@ def from_cohorts(flat: Flat, cohorts: list[dict]) -> RunState:
   """The inverse of `to_cohorts`."""
   run_keys = ("key", "t", "failed_at", "cov_counts", "cov_log", "win_counts", "win_log", "traj_head", "traj_tail")
   cat = lambda key: jnp.concatenate([d[key] for d in cohorts])
-  learner, s, pi_log = [], [], []
+  learner, s, pi_log, j_log = [], [], [], []
   for k in range(len(flat.parts)):
     mine = [(pl, d) for pl, d in zip(flat.places, cohorts) if pl.part == k]
     flat_c = lambda x: x.reshape((-1,) + x.shape[2:])
@@ -249,11 +256,12 @@ def from_cohorts(flat: Flat, cohorts: list[dict]) -> RunState:
                                 *[d["learner"] for _, d in mine]))
     s.append(jnp.concatenate([flat_c(d["s"]) for _, d in mine]))
     pi_log.append(jnp.concatenate([flat_c(d["pi_log"].transpose(0, 2, 1)) for _, d in mine]))
+    j_log.append(jnp.concatenate([flat_c(d["j_log"].transpose(0, 2, 1)) for _, d in mine]))
   record = []
   for pl, d in zip(flat.places, cohorts):
     rec = d["record"].reshape(pl.runs, -1, pl.robots, 2).transpose(0, 2, 1, 3)
     record.append(rec.reshape(pl.runs * pl.robots, -1, 2))
-  return RunState(learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), record=jnp.concatenate(record),
+  return RunState(learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), j_log=tuple(j_log), record=jnp.concatenate(record),
                   **{k: cat(k) for k in run_keys})
 
 

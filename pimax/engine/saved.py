@@ -3,7 +3,8 @@ results and a branch are made from (`program.Engine.to_saveable` / `from_saveabl
 
 On disk (orbax) each cohort stays the tree it has always been — a dict of these fields, the
 learner a dict of its own (`to_tree` / `from_tree`) — so a checkpoint written before this type
-existed restores (tests/test_engine.py, a committed one).
+existed restores (tests/test_engine.py, a committed one); one written before `j_log` restores
+with J NaN up to its step.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ class SavedCohort:
   learner: rule.LearnerState  # each field (runs, C, ...)
   s: Any  # (runs, C) int32 current sensor state of each controller
   pi_log: Any  # (runs, logs, C) float32 intrinsic PI
+  j_log: Any  # (runs, logs, C) float32 J, the PI at the model chain's stationary distribution
   key: Any  # (runs, 2) uint32 PRNG key data
   t: Any  # (runs,) int32 control steps done
   failed_at: Any  # (runs,) int32 step of the first blow-up, -1 if none
@@ -44,6 +46,11 @@ class SavedCohort:
 
   @classmethod
   def from_tree(cls, tree: dict) -> "SavedCohort":
+    """A checkpoint written before `j_log` existed has none: NaN there (J was not logged)."""
+    tree = dict(tree)
+    if "j_log" not in tree:
+      pi_log = tree["pi_log"]
+      tree["j_log"] = pi_log * float("nan") if hasattr(pi_log, "sharding") else pi_log + float("nan")
     return cls(**{**tree, "learner": rule.LearnerState(**tree["learner"])})
 
   def runs(self, n: int) -> "SavedCohort":

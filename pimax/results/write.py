@@ -36,7 +36,8 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
   Returns the summary rows; ``writer`` false (a process other than the first) writes nothing.
 
   npz keys (r runs of the cohort, C controllers, L = steps/log_every):
-    run_index (r,), seed (r,), log_step (L,), intrinsic_pi (r, L, C), coverage_entropy (r, L),
+    run_index (r,), seed (r,), log_step (L,), intrinsic_pi (r, L, C), pi_at_stationary (r, L, C)
+    [J: the PI at the model chain's stationary distribution, docs/method.md §7], coverage_entropy (r, L),
     windowed_coverage (r, steps/coverage_window), traj_head (r, n, 2), traj_tail (r, n, 2)
     [centre robot, NaN where not reached], recorded_pi, recorded_pi_mm (r, robots),
     recorded_pi_null, recorded_pi_mm_null (r, robots, null_shifts), coverage_counts (r, G*G), alpha (r, C, S, A),
@@ -56,7 +57,7 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
     arrays = dict(
         run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
         log_step=np.arange(1, arr.pi_log.shape[1] + 1) * exp.metrics.log_every,
-        intrinsic_pi=arr.pi_log, coverage_entropy=arr.cov_log, windowed_coverage=arr.win_log,
+        intrinsic_pi=arr.pi_log, pi_at_stationary=arr.j_log, coverage_entropy=arr.cov_log, windowed_coverage=arr.win_log,
         traj_head=arr.traj_head, traj_tail=arr.traj_tail, recorded_pi=plug, recorded_pi_mm=mm,
         recorded_pi_null=null, recorded_pi_mm_null=mm_null,
         coverage_counts=arr.cov_counts, failed_at=arr.failed_at,
@@ -92,6 +93,7 @@ def _row(exp: cfg.Experiment, c, j: int, run: cfg.Run, arr: dict, plug, mm, null
              status="failed" if failed else "ok", failed_at=int(arr.failed_at[j]) if failed else "",
              intrinsic_pi_final=float(np.nanmean(pi[-1])) if not failed else float("nan"),
              intrinsic_pi_bound=c.bound,
+             pi_at_stationary_final=float(np.nanmean(arr.j_log[j][-1])) if not failed else float("nan"),
              recorded_pi=float(plug[j].mean()), recorded_pi_mm=float(mm[j].mean()),
              recorded_pi_null=float(np.mean(nulls)), recorded_pi_null_sd=sd(nulls),
              recorded_pi_mm_null=float(np.mean(mm_nulls)), recorded_pi_mm_null_sd=sd(mm_nulls),
