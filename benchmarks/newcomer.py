@@ -7,7 +7,8 @@ exit: the README's first set-up command in its `&&` parts (the venv, the install
 run), the First steps block (smoke run, analyze, report, animate, `run --help`), and with
 ``--tests`` / ``--fast-tier`` the second set-up command and the fast tier. The default run's own
 `timing.json` (compilation and first chunk, control steps/s) is copied in. The machine's load
-average before and after says whether it was idle. Writes results/bench/newcomer_<cpu>.json.
+average before and after says whether it was idle. Writes results/bench/newcomer_<cpu>.json
+(`cloned_commit`: what was timed; `git_commit`: this repository's HEAD when it was written).
 A command that fails stops the benchmark with its output.
 """
 
@@ -61,6 +62,7 @@ def main(argv=None) -> None:
   env = {k: v for k, v in os.environ.items() if not k.startswith(("VIRTUAL_ENV", "PYTHONPATH"))}
   env["PATH"] = ":".join(p for p in env.get("PATH", "").split(":") if ".venv" not in p)
   steps = [timed(f"git clone -q {common.ROOT} {clone}", work, env)]
+  cloned = subprocess.run(["git", "rev-parse", "HEAD"], cwd=clone, capture_output=True, text=True).stdout.strip()
   steps += [timed(part.strip(), clone, env) for part in setup[0].split(" && ")]
   with open(clone / "results" / "default" / "timing.json") as f:
     seg = json.load(f)["segments"][0]
@@ -72,7 +74,7 @@ def main(argv=None) -> None:
     steps.append(timed('.venv/bin/python -m pytest -q -m "not slow"', clone, env))
   if args.tests:
     steps.append(timed(setup[1], clone, env))
-  data = dict(common.provenance(), load_average_before=load_before, load_average_after=os.getloadavg(),
+  data = dict(common.provenance(), cloned_commit=cloned, load_average_before=load_before, load_average_after=os.getloadavg(),
               clone_dir_mb=_mb(clone, exclude=".venv"), steps=steps, default_run_timing=default_run)
   path = common.write(args.out / f"newcomer_{common.cpu_name()}.json", data)
   shutil.rmtree(work, ignore_errors=True)
