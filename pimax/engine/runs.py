@@ -212,7 +212,7 @@ def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
     j_log.append(put(log_j, li[r], jnp.where(ok[r], j, jnp.nan)))
   entropy = blocked(metrics.entropy_of_counts, RUN_BLOCK)
   h_cov = entropy(st.cov_counts)
-  cov_log = jax.vmap(lambda row, i, v: row.at[i].set(v))(st.cov_log, li, jnp.where(ok, h_cov, jnp.nan))
+  cov_log = put(st.cov_log, li, jnp.where(ok, h_cov, jnp.nan))
   end = (st.t % m.coverage_window) == 0
   wi = jnp.clip(st.t // m.coverage_window - 1, 0, size.windows - 1)
   h = entropy(st.win_counts)

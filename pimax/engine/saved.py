@@ -49,8 +49,7 @@ class SavedCohort:
     """A checkpoint written before `j_log` existed has none: NaN there (J was not logged)."""
     tree = dict(tree)
     if "j_log" not in tree:
-      pi_log = tree["pi_log"]
-      tree["j_log"] = pi_log * float("nan") if hasattr(pi_log, "sharding") else pi_log + float("nan")
+      tree["j_log"] = tree["pi_log"] * float("nan")  # NumPy or JAX alike, the same shape (and sharding)
     return cls(**{**tree, "learner": rule.LearnerState(**tree["learner"])})
 
   def runs(self, n: int) -> "SavedCohort":
