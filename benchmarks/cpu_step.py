@@ -36,6 +36,7 @@ Each figure is the median of --repeats timings of --steps control steps, after o
 
   python -m benchmarks.cpu_step                                  # results/bench/cpu_step_<cpu>.json
   python -m benchmarks.cpu_step --experiments grid --threads 1,2,16
+  python -m benchmarks.cpu_step --experiments single_5_10,single_5_10_exact   # what the exact gradient costs
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ EXPERIMENTS = {
     "single_5_10": ("configs/paper.toml", ["robots=[5]", 'control=["split"]', "seeds=1"]),
     "grid": ("configs/paper.toml", []),
 }
+EXACT = 'learning.gradient="exact"'  # docs/method.md §7: the same experiments with the exact gradient
+EXPERIMENTS.update({f"{k}_exact": (path, sets + [EXACT]) for k, (path, sets) in list(EXPERIMENTS.items())})
 
 
 def _time(fn, repeats: int) -> float:

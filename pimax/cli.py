@@ -105,9 +105,18 @@ def _analyze(args) -> int:
 
 def _report(args) -> int:
   from pimax.report import report
-  out = report.report(args.dir, args.incremental, args.upscaled, args.scratch, tuple(args.joined))
+  if args.against_joined and args.against is None:
+    raise CliError("--against-with needs --against BASE")
+  out = report.report(args.dir, args.incremental, args.upscaled, args.scratch, tuple(args.joined),
+                      against=(args.against, *args.against_joined) if args.against else ())
   for f in out["findings"]:
     print(f"{'HELD    ' if f['held'] else 'NOT HELD'}  {f['finding']}  ({f['summary']})")
+  for g in out["geometry"]:
+    print(f"{'HELD    ' if g['held_holm'] else 'NOT HELD'}  {g['finding']}  (p {g['p_value']:.2g}, Holm {g['p_holm']:.2g})")
+  differ = [r for r in out["against"] if r["p_holm"] is not None and r["p_holm"] < 0.05]
+  if out["against"]:
+    print(f"against {args.against}: {len(out['against'])} comparisons, {len(differ)} differ under Holm"
+          + "".join(f"; {r['label']} {r['metric']} {r['text']} vs {r['text_base']}" for r in differ))
   print(f"wrote {args.dir}/report.md, findings.json, figures/ ({len(out['figures'])} figures)")
   return 0
 

@@ -78,6 +78,11 @@ def _results_commands(sub, fmt) -> None:
   rep.add_argument("--with", dest="joined", type=pathlib.Path, action="append", default=[], metavar="OTHER",
                    help="a directory that ran other configurations of the same experiment apart (its chain "
                         "lengths on another machine, say): reported with DIR as one experiment; repeatable")
+  rep.add_argument("--against", type=pathlib.Path, default=None, metavar="BASE",
+                   help="another experiment (another rule or commit; a directory, or several joined with "
+                        "--against-with): each configuration both hold compared by distribution over seeds")
+  rep.add_argument("--against-with", dest="against_joined", type=pathlib.Path, action="append", default=[],
+                   metavar="OTHER", help="a directory joined to --against as --with joins to DIR; repeatable")
 
   ani = sub.add_parser("animate", help="a GIF of learned chains seen from above (from DIR/analysis)",
                        formatter_class=fmt)

@@ -13,7 +13,7 @@ from pimax import config, results
 from pimax.engine.finals import Finals
 from pimax.rule import LearnerState
 from pimax.engine import api
-from pimax.report import animate, figures, report, stats
+from pimax.report import against, animate, figures, report, stats
 from tests.helpers import TOY, npz
 
 LOGS = 4
@@ -411,3 +411,87 @@ def test_a_sweep_over_counts_is_labelled_at_the_swept_values(tmp_path, monkeypat
   chains = [dict(r, robots=r["bins"] // 3, bins=4) for r in rows]  # a count on a linear axis: no 1.5 robots
   figures.sweep(tmp_path / "c.png", chains, "robots", "robots")
   assert [t.get_text() for t in drawn[-1].axes[0].get_xticklabels()] == ["1", "2", "10"]
+
+
+def _optimum_dir(res, full_ratio, split_ratio, full_distinct=5, split_distinct=5, j_learned=0.5):
+  """A made-up `pimax optimum` output for ``res``: every controller's full family ends at
+  j_best 1.0; each combined controller's product starts end at ``full_ratio`` (full family) and
+  ``split_ratio`` (split subfamily) of the best, with those counts of distinct maxima."""
+  import csv
+  from pimax import optimum
+  out = res.dir / "optimum"
+  out.mkdir()
+  rows, starts = [], {}
+  rng = np.random.default_rng(1)
+  for c in res.cohorts:
+    for r in c.rows:
+      fams = [("full", 0.9, 3)] + ([("split-subfamily", split_ratio, split_distinct),
+                                    ("full-from-product", full_ratio, full_distinct)] if c.spec.control == "combined" else [])
+      for fam, ratio, distinct in fams:
+        ratios = ratio + 0.01 * rng.standard_normal(4)
+        rows.append(dict(cohort=c.spec.index, label=c.label, control=c.spec.control, bins=c.spec.bins, run=r["run"],
+                         seed=r["seed"], controller=0, family=fam, starts=4, steps=10, j_learned=j_learned, j_best=1.0,
+                         ratio_q10=ratio, ratio_q50=ratio, ratio_q90=ratio, share_within_1pct=0.25,
+                         distinct_maxima=distinct, low_visit_mass=0.0))
+        starts[f"{c.label}|{fam}|{r['run']}|0"] = ratios
+  with open(out / "optimum.csv", "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=optimum.COLUMNS)
+    w.writeheader()
+    w.writerows(rows)
+  np.savez(out / "optimum_starts.npz", **starts)
+
+
+def test_against_compares_every_shared_configuration_by_distribution(tmp_path, capsys):
+  from pimax import cli
+  here = _synthetic(tmp_path / "here", combined_cov=2.0)
+  base = _synthetic(tmp_path / "base", combined_cov=3.0)  # the same draws: only the combined coverage differs
+  # the base was written before J was logged: its summary lacks the column, its optimum has J
+  f = base.dir / "summary.csv"
+  lines = f.read_text().splitlines()
+  col = lines[0].split(",").index("pi_at_stationary_final")
+  f.write_text("\n".join(",".join(v for i, v in enumerate(line.split(",")) if i != col) for line in lines) + "\n")
+  _optimum_dir(results.load(base.dir), 0.8, 0.8, j_learned=0.25)
+  assert cli.main(["report", str(here.dir), "--against", str(base.dir)]) == 0
+  got = json.loads((here.dir / "against.json").read_text())
+  rows = {(r["label"], r["metric"]): r for r in got["compared"]}
+  assert len(rows) == 4 * 4 and all(r["family_size"] == 16 for r in rows.values())  # no optimum here: no share
+  for label in ("1-1", "3-3"):
+    cov = rows[(label, "windowed_coverage_mean")]
+    assert cov["mean"] == pytest.approx(cov["mean_base"] - 1.0, abs=0.05) and cov["p_holm"] < 0.05
+    assert against.reading(cov).startswith("**lower here**")
+    j = rows[(label, "pi_at_stationary_final")]  # here from the summary, the base from its optimum.csv
+    assert j["base_values"] == [0.25] * 8 and j["mean"] > 0.5 and j["p_holm"] < 0.05
+  for label in ("1-2", "3-6"):
+    assert rows[(label, "windowed_coverage_mean")]["p_value"] == pytest.approx(1.0)
+  assert rows[("1-2", "intrinsic_pi_final")]["p_value"] == pytest.approx(1.0)
+  assert against.reading(rows[("1-2", "intrinsic_pi_final")]).startswith("level")
+  md = (here.dir / "report.md").read_text()
+  assert f"## Against {base.dir}" in md and "| 1-1 | windowed coverage [bits] |" in md
+  assert (here.dir / "figures" / "against.png").is_file()
+  _optimum_dir(here, 0.8, 0.8, j_learned=0.5)  # with an optimum on both sides, the share of the attainable too
+  rows = {(r["label"], r["metric"]): r for r in report.report(here.dir, against=(base.dir,))["against"]}
+  share = rows[("3-6", "learned_over_attainable")]
+  assert len(rows) == 4 * 5 and share["values"] == [0.5] * 8 and share["base_values"] == [0.25] * 8
+  assert cli.main(["report", str(here.dir), "--against-with", str(base.dir)]) == 2
+  assert capsys.readouterr().err.strip() == "pimax: error: --against-with needs --against BASE"
+
+
+def test_the_optimum_sections_test_the_geometric_hypothesis_per_seed(tmp_path):
+  lower = _synthetic(tmp_path / "lower")
+  _optimum_dir(lower, full_ratio=0.7, split_ratio=0.9, full_distinct=9, split_distinct=9)
+  out = report.report(lower.dir)
+  geo = {(g["label"], g["hypothesis"]): g for g in out["geometry"]}
+  assert set(geo) == {("1-1", "lower"), ("1-1", "more"), ("3-3", "lower"), ("3-3", "more")}
+  assert geo[("1-1", "lower")]["p_value"] == pytest.approx(1 / 256)  # 8 of 8 seeds lower: the exact floor
+  assert geo[("1-1", "lower")]["held_holm"] and geo[("3-3", "lower")]["held_holm"]
+  assert geo[("1-1", "more")]["p_value"] == 1.0 and not geo[("1-1", "more")]["held"]  # the same counts
+  assert all(g["family_size"] == 4 for g in geo.values())
+  higher = _synthetic(tmp_path / "higher")
+  _optimum_dir(higher, full_ratio=0.9, split_ratio=0.7, full_distinct=9, split_distinct=4)
+  geo = {(g["label"], g["hypothesis"]): g for g in report.report(higher.dir)["geometry"]}
+  assert not geo[("3-3", "lower")]["held"] and geo[("3-3", "lower")]["p_opposite"] == pytest.approx(1 / 256)
+  assert geo[("3-3", "more")]["held_holm"] and geo[("3-3", "more")]["seeds_full_higher"] == 8
+  att = {a["label"]: a for a in out["attainable"]}
+  assert att["3-6"]["learned_over_best"] == pytest.approx(0.5) and att["3-6"]["controllers"] == 8
+  md = (higher.dir / "report.md").read_text()
+  assert "### The geometric hypothesis" in md and "| 3-3 | 8 | 0.500 ± 0.000 | 1.000 ± 0.000 | 0.50 |" in md

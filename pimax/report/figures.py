@@ -342,3 +342,32 @@ def optimum(out, rows) -> list[str]:
     _save(fig, out / "optimum_geometry.png")
     made.append("optimum_geometry.png")
   return made
+
+
+def against(path, compared: list[dict], base_name: str):
+  """`report --against`: per metric, every shared configuration's runs here beside the base's
+  (one dot per seed, the bar its mean), a star where Holm's correction keeps the difference."""
+  p = plt()
+  metrics = list(dict.fromkeys(r["metric"] for r in compared))
+  fig, axes, cols = _grid(len(metrics), 4.2, 3.3)
+  for k, metric in enumerate(metrics):
+    ax = axes[k // cols][k % cols]
+    mine = [r for r in compared if r["metric"] == metric]
+    for i, r in enumerate(mine):
+      for off, vals, colour, lab in ((-0.18, r["values"], "tab:blue", "here"), (0.18, r["base_values"], "0.5", base_name)):
+        v = np.asarray(vals, float)
+        v = v[np.isfinite(v)]
+        if len(v):
+          jitter = np.linspace(-0.06, 0.06, len(v))
+          ax.scatter(i + off + jitter, v, s=7, color=colour, label=lab if i == 0 else None)
+          ax.hlines(v.mean(), i + off - 0.12, i + off + 0.12, color=colour, lw=1.5)
+      if r["p_holm"] is not None and r["p_holm"] < 0.05:
+        ax.annotate("*", (i, 1.0), xycoords=("data", "axes fraction"), ha="center", va="top", fontsize=12)
+    ax.set_xticks(range(len(mine)), [r["label"] for r in mine])
+    ax.set(xlabel="configuration (robots-controllers)", ylabel=mine[0]["name"], title=mine[0]["name"].split(" [")[0])
+    if k == 0:
+      ax.legend(fontsize=7)
+  for k in range(len(metrics), len(axes) * cols):
+    axes[k // cols][k % cols].set_visible(False)
+  fig.suptitle(f"here against {base_name}: one dot per seed, line at the mean; * differs under Holm", fontsize=9)
+  _save(fig, path)

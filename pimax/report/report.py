@@ -18,6 +18,7 @@ import pathlib
 import numpy as np
 
 from pimax import results
+from pimax.report import against as against_
 from pimax.report import figures, stats
 
 ALPHA = 0.05
@@ -315,7 +316,7 @@ def _figures(res: results.Results) -> list[str]:
   return made
 
 
-def _markdown(res: results.Results, parts: list, found: list, made: list, joined: bool) -> str:
+def _markdown(res: results.Results, parts: list, found: list, made: list, joined: bool, extra: list = ()) -> str:
   """report.md: what ran where, the table of final values, the findings, the figures."""
   steps, dt = res.exp.steps, res.control_dt
   where = res.where if not joined else "; ".join(f"{', '.join(c.label for c in p.cohorts)} from {p.dir}: {p.where}"
@@ -339,25 +340,44 @@ def _markdown(res: results.Results, parts: list, found: list, made: list, joined
     holm = "" if f.get("family_size", 1) == 1 else f"{_fmt_p(f.get('p_holm'))} ({f['family_size']})"
     md.append(f"| {f['finding']} | {f['test']} | {verdict(f, res.exp.seeds)} | {f['summary']} | "
               f"{_fmt_p(f['p_value'])} | {holm} |")
-  md += ["", "## Figures", ""] + [f"![{m}](figures/{m})" for m in made]
+  md += [""] + list(extra)
+  md += ["## Figures", ""] + [f"![{m}](figures/{m})" for m in made]
   return "\n".join(md) + "\n"
 
 
 def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: pathlib.Path | None = None,
-           scratch: pathlib.Path | None = None, joined: tuple = ()) -> dict:
+           scratch: pathlib.Path | None = None, joined: tuple = (), against: tuple = ()) -> dict:
   """Writes DIR's figures, findings.json and report.md; with ``joined``, directories that ran
-  other configurations of the same experiment apart (`results.join`) are reported with it as one."""
+  other configurations of the same experiment apart (`results.join`) are reported with it as one;
+  with ``against`` (a directory and those joined to it), each configuration both hold compared by
+  distribution (`against.compare`). Where DIR or a part has `pimax optimum`'s output, the
+  attainable maximum and the geometric hypothesis too; those and the comparison go to
+  DIR/against.json."""
   res = results.load(d)
   parts = [res] + [results.load(j) for j in joined]
   res = results.join(*parts) if joined else res
+  base = None
+  if against:
+    base_parts = [results.load(a) for a in against]
+    base = results.join(*base_parts) if len(base_parts) > 1 else base_parts[0]
+  compared = against_.compare(res, base, points) if base is not None else []
+  opt = against_.optimum_rows(res)
+  attained, geo = against_.attainable(res, opt), against_.geometry(res, opt)
   inc = results.load(incremental) if incremental else None
   up = results.load(upscaled) if upscaled else None
   scr = results.load(scratch) if scratch else None
   made = _figures(res)
+  if compared:
+    figures.against(res.dir / "figures" / "against.png", compared, base.dir.name)
+    made.append("against.png")
   found = findings(res, inc)
   if up is not None and scr is not None:
     found += upscaling(up, scr)
   (res.dir / "findings.json").write_text(json.dumps(found, indent=2))
-  (res.dir / "report.md").write_text(_markdown(res, parts, found, made, bool(joined)))
-  return dict(figures=made, findings=found)
+  extra = against_.markdown(res, base, compared, attained, geo, _fmt_p)
+  (res.dir / "report.md").write_text(_markdown(res, parts, found, made, bool(joined), extra))
+  if compared or attained:
+    (res.dir / "against.json").write_text(json.dumps(dict(
+        base=[str(a) for a in against], compared=compared, attainable=attained, geometry=geo), indent=2))
+  return dict(figures=made, findings=found, against=compared, attainable=attained, geometry=geo)
 
