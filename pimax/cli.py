@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import shlex
 import sys
 
 from pimax.cli_args import build as _parser
@@ -37,6 +38,7 @@ def _prog() -> str:
 def main(argv=None) -> int:
   parser = _parser()
   args, extra = parser.parse_known_args(argv)
+  args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed, for what a command records
   if extra:  # unknown options are the subcommand's to name, with its own usage
     sub = next(a for a in parser._actions if a.dest == "cmd").choices[args.cmd]
     sub.error(f"unrecognized arguments: {' '.join(extra)}")
@@ -162,7 +164,7 @@ def _optimum(args) -> int:
     raise CliError(f"--tol {args.tol}: must be > 0")
   from pimax import optimum
   out = optimum.run(args.paths, args.out, args.like, quiet=args.quiet, starts=args.starts, max_steps=args.max_steps,
-                    tol=args.tol)
+                    tol=args.tol, command=" ".join(["pimax", *map(shlex.quote, map(str, args.argv))]))
   print(f"wrote {out}/optimum.csv, optimum.json, optimum_starts.npz and figures")
   return 0
 

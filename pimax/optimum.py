@@ -215,9 +215,10 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-6, max_step
 
 
 def run(paths: list[pathlib.Path], out: pathlib.Path | None = None, like: pathlib.Path | None = None,
-        quiet: bool = False, **kw) -> pathlib.Path:
+        quiet: bool = False, command: str | None = None, **kw) -> pathlib.Path:
   """Loads the models, optimises, writes optimum.csv, optimum.json (the settings and what was read)
-  and the figures under ``out`` (default: DIR/optimum). Returns ``out``."""
+  and the figures under ``out`` (default: DIR/optimum); ``command``, the command line that asked,
+  goes into optimum.json beside the machine. Returns ``out``."""
   import csv
   d, models = load(paths, like)
   out = pathlib.Path(out) if out else d / "optimum"
@@ -234,10 +235,13 @@ def run(paths: list[pathlib.Path], out: pathlib.Path | None = None, like: pathli
   defaults = {k: p.default for k, p in inspect.signature(optimise).parameters.items()
               if p.default is not inspect.Parameter.empty and k != "quiet"}
   settings = dict(defaults, **kw)
+  from pimax import machine
+  device = str(jax.devices()[0].device_kind)
   (out / "optimum.json").write_text(json.dumps(dict(
       experiment=str(d), sources=[m.source for m in models], settings=settings, low_visits=LOW_VISITS,
-      wall_s=round(time.perf_counter() - t0, 1), jax=jax.__version__, device=str(jax.devices()[0].device_kind)),
-      indent=2))
+      wall_s=round(time.perf_counter() - t0, 1), jax=jax.__version__, device=device,
+      command=command,
+      machine=machine.describe(device)), indent=2))
   from pimax.report import figures
   figures.optimum(out, rows)
   return out

@@ -3,6 +3,7 @@ the split subfamily of a combined controller is ascended factor by factor, and t
 runs on a results directory, a checkpoint and a recovered cohort file."""
 
 import csv
+import json
 import shutil
 
 import numpy as np
@@ -63,6 +64,9 @@ def test_the_command_on_a_directory_a_checkpoint_and_a_recovered_file(toy, tmp_p
   assert len(rows) == 2 * 2 + 2 * 3 and {r["label"] for r in rows} == {c.label for c in res.cohorts}
   assert all(float(r["j_best"]) >= float(r["j_learned"]) - 1e-5 for r in rows if r["family"] == "full")
   assert (d / "optimum" / "optimum_learned.png").is_file() and (d / "optimum" / "optimum_geometry.png").is_file()
+  meta = json.loads((d / "optimum" / "optimum.json").read_text())
+  assert meta["settings"]["starts"] == 4 and meta["machine"]["cpu"]["logical_cpus"] >= 1
+  assert meta["command"] == f"pimax optimum {d} --starts 4 --max-steps 100 --quiet"
   ck = sorted((d / "checkpoints").iterdir())[-1]
   proc = cli_run("optimum", ck, "--starts", "4", "--max-steps", "100", "--quiet", "--out", tmp_path / "ck")
   assert proc.returncode == 0, proc.stdout
