@@ -5,6 +5,8 @@ command, the git commit, the CPU (model, cores, caches, flags), the threads, ver
 
   default_run_wall_s          `pimax run configs/default.toml` as a user types it: the process from
                               start to exit (imports, compilation, the run, the results)
+  short_run_wall_s            (--sections short_run) the same at 500 steps (windows to fit), the median
+                              of 3: launch to exit, the plan line's time after launch, its phases
   single_run_wall_s           one 5-10 run at 10^6 control steps, one thread: build + compile + first
                               chunk measured, then chunks, projected to 10^6 steps with its checkpoints
   paper_grid_wall_s           configs/paper.toml (96 runs) at 10^6 steps, all threads, projected the same way
@@ -123,6 +125,38 @@ def default_run(threads: int | None) -> dict:
               compile_and_first_chunk_s=seg["compile_and_first_chunk_s"], command=" ".join(cmd[2:4] + cmd[4:5]))
 
 
+SHORT = ["steps=500", "chunk=250", "checkpoint_every=500", "metrics.record_window=500", "metrics.traj_head=500",
+         "metrics.traj_tail=500", "metrics.coverage_window=250", "metrics.log_every=250"]
+
+
+def short_run(threads: int | None, repeats: int = 3) -> dict:
+  """The default run at 500 steps, as a user types it: launch to exit, when its plan line (the
+  first line it prints) came, and its own phases (timing.json); the median of ``repeats``."""
+  calls = []
+  for _ in range(repeats):
+    with tempfile.TemporaryDirectory(prefix="pimax-speed-") as d:
+      cmd = [sys.executable, "-m", "pimax.cli", "run", "configs/default.toml", "--out", f"{d}/short"]
+      cmd += [a for kv in SHORT for a in ("--set", kv)] + (["--threads", str(threads)] if threads else [])
+      t0 = time.perf_counter()
+      proc = subprocess.Popen(cmd, cwd=common.ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
+      plan_at, out = None, []
+      for line in proc.stdout:  # the plan line: "pimax: NAME: N runs in ..."
+        out.append(line)
+        if plan_at is None and line.startswith("pimax: "):
+          plan_at = time.perf_counter() - t0
+      rc = proc.wait()
+      wall = time.perf_counter() - t0
+      if rc:
+        sys.exit("".join(out))
+      seg = json.loads((pathlib.Path(d) / "short" / "timing.json").read_text())["segments"][0]
+      calls.append(dict(launch_to_exit_s=wall, plan_line_after_launch_s=plan_at, run_wall_s_from_timing=seg["wall_s"],
+                        phases_s=seg.get("phases_s")))
+  med = lambda k: float(np.median([c[k] for c in calls]))
+  return dict(short_run_wall_s=med("launch_to_exit_s"), plan_line_after_launch_s=med("plan_line_after_launch_s"),
+              calls=calls, command="pimax run configs/default.toml " + " ".join(f"--set {kv}" for kv in SHORT))
+
+
 def crossover(threads: int | None, batches: list[int], robots: list[int], chunk: int) -> dict:
   """Per chain length, µs per control step of the whole engine (split control, small metric
   windows) on MuJoCo C and on MJX-Warp, and where MJX-Warp becomes faster."""
@@ -185,6 +219,12 @@ def main():
     res["default_run"] = default_run(args.threads)
     res["default_run_wall_s"] = res["default_run"]["default_run_wall_s"]
     print("default_run_wall_s", round(res["default_run_wall_s"], 1), flush=True)
+    save()
+  if "short_run" in sections:
+    res["short_run"] = short_run(args.threads)
+    res["short_run_wall_s"] = res["short_run"]["short_run_wall_s"]
+    print("short_run_wall_s", round(res["short_run_wall_s"], 1), "plan line at",
+          round(res["short_run"]["plan_line_after_launch_s"], 1), flush=True)
     save()
   if "single_run" in sections:
     sets = ['robots=[5]', 'control=["split"]', "seeds=1"]
