@@ -60,7 +60,8 @@ def optimum_rows(res: results.Results) -> list[dict]:
         row = {k: (v if k in ("label", "control", "family") else float(v)) for k, v in r.items()}
         row["ratios"] = starts[f"{r['label']}|{r['family']}|{r['run']}|{r['controller']}"]
         out.append(row)
-  return out
+  order = {c.label: i for i, c in enumerate(res.cohorts)}  # a join's parts in the whole experiment's order
+  return sorted(out, key=lambda r: order.get(r["label"], len(order)))
 
 
 def _per_run(rows: list[dict], label: str, family: str, key: str) -> dict[int, float]:
