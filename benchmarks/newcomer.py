@@ -37,7 +37,9 @@ def bash_blocks(text: str) -> list[list[str]]:
   return [lines(b) for b in blocks]
 
 
-def timed(cmd: str, cwd: pathlib.Path, env: dict) -> dict:
+def timed(cmd: str, cwd: pathlib.Path, env: dict, shown: str | None = None) -> dict:
+  """Runs ``cmd`` in bash and times it; the JSON records ``shown`` (the command without this
+  machine's paths) where given."""
   t = time.perf_counter()
   proc = subprocess.run(["bash", "-c", cmd], cwd=cwd, env=env, capture_output=True, text=True)
   wall = time.perf_counter() - t
@@ -45,7 +47,7 @@ def timed(cmd: str, cwd: pathlib.Path, env: dict) -> dict:
     sys.exit(f"newcomer: `{cmd}` failed (exit {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
   tail = (proc.stdout.strip().splitlines() or [""])[-1]
   print(f"{wall:8.1f} s  {cmd}", flush=True)
-  return dict(command=cmd, wall_s=wall, last_line=tail[:300])
+  return dict(command=shown or cmd, wall_s=wall, last_line=tail[:300])
 
 
 def main(argv=None) -> None:
@@ -61,7 +63,7 @@ def main(argv=None) -> None:
   clone = work / "pimax"
   env = {k: v for k, v in os.environ.items() if not k.startswith(("VIRTUAL_ENV", "PYTHONPATH"))}
   env["PATH"] = ":".join(p for p in env.get("PATH", "").split(":") if ".venv" not in p)
-  steps = [timed(f"git clone -q {common.ROOT} {clone}", work, env)]
+  steps = [timed(f"git clone -q {common.ROOT} {clone}", work, env, shown="git clone -q REPOSITORY pimax")]
   cloned = subprocess.run(["git", "rev-parse", "HEAD"], cwd=clone, capture_output=True, text=True).stdout.strip()
   steps += [timed(part.strip(), clone, env) for part in setup[0].split(" && ")]
   with open(clone / "results" / "default" / "timing.json") as f:
