@@ -472,6 +472,10 @@ def test_against_compares_every_shared_configuration_by_distribution(tmp_path, c
   rows = {(r["label"], r["metric"]): r for r in report.report(here.dir, against=(base.dir,))["against"]}
   share = rows[("3-6", "learned_over_attainable")]
   assert len(rows) == 4 * 5 and share["values"] == [0.5] * 8 and share["base_values"] == [0.25] * 8
+  ones, threes = (_synthetic(tmp_path / f"base-{r}", robots=[r], combined_cov=3.0) for r in (1, 3))  # a base in parts
+  assert cli.main(["report", str(here.dir), "--against", str(threes.dir), "--against-with", str(ones.dir)]) == 0
+  joined = {(r["label"], r["metric"]): r for r in json.loads((here.dir / "against.json").read_text())["compared"]}
+  assert {k[0] for k in joined} == {"1-2", "1-1", "3-6", "3-3"} and joined[("3-3", "windowed_coverage_mean")]["p_holm"] < 0.05
   assert cli.main(["report", str(here.dir), "--against-with", str(base.dir)]) == 2
   assert capsys.readouterr().err.strip() == "pimax: error: --against-with needs --against BASE"
 
