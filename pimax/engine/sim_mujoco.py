@@ -70,7 +70,7 @@ class World(simulator.World):
   host: Host  # model: dict(rows0 (W, 2 nstate) uint32, sensors0 (W, 2 R) float32), the fresh worlds
 
 
-SIMS_PER_THREAD = 4  # a Batch gets at most one thread per this many simulations
+SIMS_PER_THREAD = 2  # a Batch gets at most one thread per this many simulations
 
 
 def c_model(chains, params) -> mujoco.MjModel:
@@ -88,8 +88,9 @@ def _build(plan: Plan, group: GroupSpec, mesh, threads: int | None) -> World:
   local = group.batch // plan.devices
   positions = [i for i, d in enumerate(mesh.devices.flat) if d.process_index == jax.process_index()]
   per_device = max(1, (threads or machine.usable_cores()) // len(positions))
-  # A thread per few simulations at most: on a small batch the threads' hand-over costs more
-  # than they save (the numbers do not depend on it).
+  # A thread per two simulations at most: on the idle 2-core machine a second thread nearly
+  # halves a Batch of 4 worlds (results/bench/sims_per_thread_AMD_EPYC.json), and a lone world
+  # keeps one. The numbers do not depend on it.
   per_batch = min(per_device, max(1, local // SIMS_PER_THREAD))
   views, rows0 = {}, np.zeros((group.batch, mujoco.mj_stateSize(models[0], chain_state.STATE_SPEC)))
   for i in positions:
