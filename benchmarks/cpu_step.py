@@ -30,12 +30,14 @@ count, in one call:
   in_program_us      engine − noop_program − physics: what the host work costs more inside
                      the program than alone (the thread it runs on, caches)
   learning_cores_us  {cores: µs}: the learning alone with the process pinned (`taskset`) to
-                     1 core and to 2 (what a second core gives XLA's CPU backend)
+                     1 core and to 2 (what a second core gives XLA's CPU backend), or to
+                     each of --learning-cores
 
 Each figure is the median of --repeats timings of --steps control steps, after one warm-up.
 
   python -m benchmarks.cpu_step                                  # results/bench/cpu_step_<cpu>.json
   python -m benchmarks.cpu_step --experiments grid --threads 1,2,16
+  python -m benchmarks.cpu_step --experiments grid --threads 16 --learning-cores 1,2,4,8,16   # a 16-core host
   python -m benchmarks.cpu_step --experiments single_5_10,single_5_10_exact   # what the exact gradient costs
 """
 
@@ -72,7 +74,7 @@ def _time(fn, repeats: int) -> float:
   return float(np.median(times))
 
 
-def measure(name: str, threads: int, steps: int, repeats: int) -> dict:
+def measure(name: str, threads: int, steps: int, repeats: int, learning_cores=(1, 2)) -> dict:
   import jax
   import jax.numpy as jnp
   from pimax import config
@@ -147,7 +149,7 @@ def measure(name: str, threads: int, steps: int, repeats: int) -> dict:
     sim_mujoco._step = real
   row["xla_outside_us"] = row["noop_program_us"] - row["learning_us"] - row["dispatch_us"]
   row["in_program_us"] = row["engine_us"] - row["noop_program_us"] - row["physics_us"]
-  row["learning_cores_us"] = {str(c): _pinned_learning(name, c, steps, repeats) for c in (1, 2)
+  row["learning_cores_us"] = {str(c): _pinned_learning(name, c, steps, repeats) for c in learning_cores
                               if c <= len(os.sched_getaffinity(0))}
   row["projected_wall_s_at_1e6_steps"] = row["engine_us"] * 1e-6 * 1e6
   print(f"{name:<12} threads {threads:>2}: engine {row['engine_us']:8.0f} µs  physics {row['physics_us']:8.0f}  "
@@ -258,13 +260,15 @@ def main():
   ap.add_argument("--threads", default="1,2")
   ap.add_argument("--steps", type=int, default=1000, help="control steps per timing (one chunk: a program call has a fixed cost, which a short chunk would overstate)")
   ap.add_argument("--repeats", type=int, default=5)
+  ap.add_argument("--learning-cores", default="1,2", help="core counts the pinned learning is timed on (those above the cores this process may use are skipped)")
   ap.add_argument("--learning-only", default=None, metavar="EXPERIMENT", help=argparse.SUPPRESS)
   ap.add_argument("--out", type=pathlib.Path, default=None)
   args = ap.parse_args()
   if args.learning_only:
     print(json.dumps(learning_only(args.learning_only, args.steps, args.repeats)))
     return
-  rows = [measure(name, int(t), args.steps, args.repeats)
+  cores = tuple(int(c) for c in args.learning_cores.split(","))
+  rows = [measure(name, int(t), args.steps, args.repeats, cores)
           for t in args.threads.split(",") for name in args.experiments.split(",")]
   data = dict(common.provenance(), rows=rows)
   cpu = data["machine"]["cpu"]["model"].replace(" ", "_").replace("(R)", "").replace("/", "_")
