@@ -2,6 +2,9 @@
 
 Every test drops non-finite values (failed runs) first. p-values are p-values; confidence
 intervals are reported beside them, never in their place.
+
+`scipy.stats` loads on its first use (SciPy's submodules load lazily): its import, about a
+second, stays out of a run's end, whose summary needs only `mean_sd`.
 """
 
 from __future__ import annotations
@@ -9,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.stats
+import scipy
 
 
 def _finite(x) -> np.ndarray:
