@@ -360,6 +360,8 @@ def test_slim_can_keep_one_trajectory_per_cohort_or_the_summary_only(studied, tm
   info = results.slim(one, trajectories=1)
   assert npz(one / "cohort_0.npz")["traj_tail"].shape[0] == 1 and npz(one / "cohort_0.npz")["alpha"].shape[0] == 2
   assert "cohort_0.npz: traj_head, traj_tail of the first 1 run(s) only" in info["trimmed"]
+  assert npz(one / "analysis" / "cohort_0.npz")["traj_tail"].shape[0] == 1
+  assert npz(none / "analysis" / "cohort_0.npz")["traj_tail"].shape[0] == 2  # untouched without the option
   assert "trajectories.png" in report.report(one)["figures"]
   model = tmp_path / "model"
   shutil.copytree(out, model)

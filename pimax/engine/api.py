@@ -6,13 +6,10 @@ parent, or restored) -> loop (`engine.loop`) -> results (`pimax.results`).
 
 from __future__ import annotations
 
-import importlib
 import math
-import os
 import pathlib
 import shutil
 import sys
-import threading
 import time
 
 import jax
@@ -106,16 +103,6 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
   return plan, *_loop_and_finish(engine, state, out, 0, quiet, meta, clock, seg)
 
 
-def _import_pyplot_meanwhile() -> None:
-  """Imports matplotlib's pyplot for the end-of-run figure on a second thread while the loop's
-  first chunk compiles (XLA's compiler leaves Python's lock free and, on most machines, a core
-  idle): about 0.5 s less between a short run's last step and its exit. Only with the Agg
-  backend the command line sets (an interactive backend stays the main thread's to pick)."""
-  if sharding.is_writer() and os.environ.get("MPLBACKEND", "").lower() == "agg" and "matplotlib.pyplot" not in sys.modules:
-    threading.Thread(target=importlib.import_module, args=("matplotlib.pyplot",), daemon=True,
-                     name="pimax-import-pyplot").start()
-
-
 class _Phases:
   """The wall time of a run's phases, for timing.json's ``phases_s``: imports (from pimax's
   first import), plan, build (worlds, programs' tracing, the fresh, seeded or restored state),
@@ -140,7 +127,6 @@ def _loop_and_finish(engine: program.Engine, state: program.State, out: pathlib.
   """The loop from ``start``, then the results: (rows, timing), the segment's last timing
   record carrying every phase and rewritten into timing.json."""
   clock.lap("build_s")
-  _import_pyplot_meanwhile()
   state, streams, timing = loop.run(engine, state, out, start, quiet, seg)
   clock.lap("run_s")
   if not quiet and sharding.is_writer():  # a few seconds more (the recorded PI's null compiles): say so

@@ -27,8 +27,9 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
   """Keeps what a results directory's figures, report and animation are drawn from, for
   committing or sharing: drops the checkpoints (here and in analysis/) and trims the analysis
   run's per-step streams to its first ``keep_runs`` runs and ``keep_steps`` steps per cohort.
-  With ``trajectories``, each cohort keeps the centre-robot paths (traj_head, traj_tail) of its
-  first that many runs only (the trajectories figure draws the first); with ``summary_only``,
+  With ``trajectories``, each cohort, and the analysis run's, keeps the centre-robot paths
+  (traj_head, traj_tail) of its first that many runs only (the trajectories figure draws the
+  run's first; no figure draws the analysis run's); with ``summary_only``,
   the cohort arrays go too (summary.csv and config.json stay: enough for tables, the findings
   that use summary columns, and `benchmarks/fidelity.py`); without ``model``, each controller's
   learned transition model `delta` (S x A x S, the largest table; no figure, report or
@@ -48,6 +49,9 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
     _cut(f, ("sensors", "actions", "positions"), np.s_[:keep_runs, :keep_steps], drop)
     trimmed.append(f"{f.relative_to(d)}: sensors, actions, positions of the first {keep_runs} runs, "
                    f"first {keep_steps} steps")
+    if trajectories is not None:  # the analysis run's paths: no figure draws them
+      _cut(f, ("traj_head", "traj_tail"), np.s_[:trajectories])
+      trimmed.append(f"{f.relative_to(d)}: traj_head, traj_tail of the first {trajectories} run(s) only")
     trimmed += dropped(f)
   for f in sorted(d.glob("cohort_*.npz")):
     if summary_only:
