@@ -11,12 +11,12 @@ from pimax.results.files import read_config
 from pimax.results.write import _atomic, _savez
 
 
-def _cut(f: pathlib.Path, keys, index, drop=()) -> None:
-  """Rewrites the .npz ``f`` (atomically, once) with each of ``keys`` it holds cut to ``index``
-  and without ``drop``."""
+def _cut(f: pathlib.Path, cuts: dict, drop=()) -> None:
+  """Rewrites the .npz ``f`` (atomically, once) with each key of ``cuts`` it holds cut to that
+  key's index and without ``drop``."""
   with np.load(f) as z:
     arrays = {k: z[k] for k in z.files if k not in drop}
-  for k in keys:
+  for k, index in cuts.items():
     if k in arrays:
       arrays[k] = arrays[k][index]
   _atomic(f, lambda path: _savez(path, arrays))
@@ -45,12 +45,13 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
       removed.append(str(ck.relative_to(d)))
   drop = () if model else ("delta",)
   dropped = lambda f: [f"{f.relative_to(d)}: delta (the learned transition model) dropped"] if drop else []
+  streams = dict.fromkeys(("sensors", "actions", "positions"), np.s_[:keep_runs, :keep_steps])
+  paths = dict.fromkeys(("traj_head", "traj_tail"), np.s_[:trajectories]) if trajectories is not None else {}
   for f in sorted((d / "analysis").glob("cohort_*.npz")):
-    _cut(f, ("sensors", "actions", "positions"), np.s_[:keep_runs, :keep_steps], drop)
+    _cut(f, streams | paths, drop)  # the analysis run's paths too: no figure draws them
     trimmed.append(f"{f.relative_to(d)}: sensors, actions, positions of the first {keep_runs} runs, "
                    f"first {keep_steps} steps")
-    if trajectories is not None:  # the analysis run's paths: no figure draws them
-      _cut(f, ("traj_head", "traj_tail"), np.s_[:trajectories])
+    if paths:
       trimmed.append(f"{f.relative_to(d)}: traj_head, traj_tail of the first {trajectories} run(s) only")
     trimmed += dropped(f)
   for f in sorted(d.glob("cohort_*.npz")):
@@ -58,7 +59,7 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
       f.unlink()
       removed.append(f.name)
     elif trajectories is not None or drop:
-      _cut(f, ("traj_head", "traj_tail") if trajectories is not None else (), np.s_[:trajectories], drop)
+      _cut(f, paths, drop)
       if trajectories is not None:
         trimmed.append(f"{f.name}: traj_head, traj_tail of the first {trajectories} run(s) only")
       trimmed += dropped(f)
