@@ -9,7 +9,7 @@ count, in one call:
              the groups one after another, as the program does; µs per control step
   learning   `runs.act` + `runs.learn` of every run, in one jitted scan over control steps
              with random sensors instead of physics (no callback), and `runs.log` every
-             log_every steps: µs per control step
+             log_every steps, each CPU device learning its own runs: µs per control step
   engine     the whole program: a chunk of control steps, physics through the callback
   coupling   engine − physics − learning: the program's own work outside both (freezing,
              binning, the chunk's bookkeeping) and the callback's dispatch
@@ -39,6 +39,11 @@ Each figure is the median of --repeats timings of --steps control steps, after o
   python -m benchmarks.cpu_step --experiments grid --threads 1,2,16
   python -m benchmarks.cpu_step --experiments grid --threads 16 --learning-cores 1,2,4,8,16   # a 16-core host
   python -m benchmarks.cpu_step --experiments single_5_10,single_5_10_exact   # what the exact gradient costs
+  XLA_FLAGS=--xla_force_host_platform_device_count=2 python -m benchmarks.cpu_step --experiments grid --threads 1
+
+With several CPU devices (the last line: 2 devices of 1 thread each, what `pimax run` picks for
+the grid on 2 cores) only engine_us, learning_us and dispatch_us compare with one device's:
+physics_us and batch_us step every device's Batches one after another.
 """
 
 from __future__ import annotations
@@ -230,27 +235,35 @@ def learning_only(name: str, steps: int, repeats: int) -> dict:
 
 
 def _learning_s(engine, exp, steps: int, repeats: int) -> float:
+  """Seconds for ``steps`` control steps of every program's learning alone, each device
+  learning its own runs (`shard_map`, as the program does), on random sensors."""
   import jax
   import jax.numpy as jnp
+  from jax.sharding import PartitionSpec as P
   from pimax.engine import layout, runs
+  smap = lambda f, n_in: jax.jit(jax.shard_map(f, mesh=engine.mesh, in_specs=(P("runs"),) * n_in,
+                                               out_specs=P("runs"), check_vma=False))
+  devices = engine.mesh.size
   learn_s = 0.0
   for flat, params in zip(engine.flats, engine.params):
-    p = jax.tree.map(np.asarray, params)
-    p = layout.RunParams(**{k: jnp.asarray(getattr(p, k)) for k in layout.RunParams.__dataclass_fields__})
-    st = runs.init(flat, exp, p, jnp.zeros(flat.wheels))
     log_every = exp.metrics.log_every
+    st = smap(lambda p, flat=flat: runs.init(flat, exp, p, jnp.zeros(flat.wheels)), 1)(params)
 
-    def body(st, xs, flat=flat, p=p):
+    def body(st, xs, flat=flat, p=None):
       sens, k = xs
       cmd, carry = runs.act(flat, st)
       st, _, _ = runs.learn(flat, exp, p, st, sens, jnp.zeros((flat.runs, 2)), jnp.zeros(flat.runs, bool), carry)
       st = jax.lax.cond((k + 1) % log_every == 0, lambda s: runs.log(flat, exp, s), lambda s: s, st)
       return st, cmd[0]
 
-    fn = jax.jit(lambda st, xs, body=body: jax.lax.scan(body, st, xs))
-    xs = (jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (steps, flat.wheels)), jnp.float32),
-          jnp.arange(steps))
-    learn_s += _time(lambda fn=fn, st=st, xs=xs: jax.block_until_ready(fn(st, xs)), repeats)
+    def local(p, st, sens, body=body):
+      return jax.lax.scan(lambda c, xs: body(c, xs, p=p), st, (sens[0], jnp.arange(steps)))
+
+    fn = smap(local, 3)
+    # per device (steps, its wheels) of random sensors, stacked along the device axis
+    sens = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (devices, steps, flat.wheels)), jnp.float32)
+    learn_s += _time(lambda fn=fn, st=st, sens=sens, params=params: jax.block_until_ready(fn(params, st, sens)),
+                     repeats)
   return learn_s
 
 

@@ -86,12 +86,14 @@ def _run(args) -> int:
   if exp.checkpoint_every > exp.steps:
     print(f"pimax: note: checkpoint_every={exp.checkpoint_every:,} > steps={exp.steps:,}: the one checkpoint is "
           f"at the end, so an interrupted run starts again from step 0", file=sys.stderr)
+  _cpu_devices(exp, args.threads)
   return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out, exp.steps)
 
 
 def _resume(args) -> int:
   from pimax import results
   exp, _ = results.read_config(args.dir)
+  _cpu_devices(exp, args.threads)
   return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads), args.dir,
                  exp.steps, resume=True)
 
@@ -101,6 +103,7 @@ def _analyze(args) -> int:
   results.load(args.dir)  # finished?
   if args.steps < 1:
     raise CliError(f"--steps={args.steps}: must be >= 1")
+  _cpu_devices(results.read_config(args.dir)[0], args.threads)
   return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet, threads=args.threads),
                  args.dir / "analysis", args.steps)
 
@@ -191,6 +194,23 @@ def check_threads(threads: int | None) -> None:
   if not 1 <= threads <= cores:
     raise CliError(f"--threads {threads}: allowed are 1 to {cores} (the cores this process may use; "
                    f"leave it out for all {cores})")
+
+
+def _cpu_devices(exp, threads: int | None) -> None:
+  """Before JAX is imported: an experiment on MuJoCo C gets `machine.cpu_devices` CPU devices
+  for its learning (XLA_FLAGS), so that it uses more than one core. Its numbers are the same
+  bits on any device count (fixed-shape blocks; a Batch per device, bitwise like a serial
+  mj_step loop), and a resume may run on another. Left alone: a device count the user set in
+  XLA_FLAGS, an experiment on MJX (whose numbers depend on the layout), and multi-host runs."""
+  from pimax import machine
+  from pimax.engine.plan import resolve_simulator
+  if os.environ.get("PIMAX_DISTRIBUTED", "0") == "1" or "jax" in sys.modules:
+    return
+  if resolve_simulator(exp.simulator, "cpu", 0, exp.impl)[0] != "mujoco":
+    return
+  env, _ = machine.with_cpu_devices(dict(os.environ), machine.cpu_devices(len(exp.runs()),
+                                                                          threads or machine.usable_cores()))
+  os.environ.update(env)
 
 
 def check_out(out: pathlib.Path, exp) -> None:

@@ -52,3 +52,38 @@ def describe(device: str | None = None) -> dict:
   if device:
     out["device"] = device
   return out
+
+
+# The learning of a MuJoCo C run is XLA CPU work on one device, which XLA's CPU backend hardly
+# spreads over cores (pinned to 2 cores: 0.82 of its 1-core time; on 16: none faster). Several
+# CPU devices split the runs instead, each device stepping its own Batch (on its share of the
+# threads) and learning its own runs at once. Measured (results/bench/cpu_devices_*.json): the
+# grid (96 runs) on 2 cores, 2 devices 0.88x the step of 1; on 16 cores, 2 devices 0.90x, 4
+# devices 0.79x, 8 1.65x, 16 3.6x (each device's callback then waits on the others for Python's
+# GIL); the default run (8 runs) on 2 cores, 2 devices 1.13x (slower). Hence at most 4 devices
+# and at least RUNS_PER_CPU_DEVICE runs on each. The results are the same bits at any count.
+MAX_CPU_DEVICES = 4
+RUNS_PER_CPU_DEVICE = 24
+
+
+def cpu_devices(runs: int, cores: int) -> int:
+  """The CPU devices a MuJoCo C experiment of ``runs`` runs gets on ``cores`` cores: the largest
+  power of two at most MAX_CPU_DEVICES, ``cores`` and runs / RUNS_PER_CPU_DEVICE (at least 1)."""
+  most = min(MAX_CPU_DEVICES, cores, runs // RUNS_PER_CPU_DEVICE)
+  d = 1
+  while 2 * d <= most:
+    d *= 2
+  return d
+
+
+DEVICE_FLAG = "--xla_force_host_platform_device_count"
+
+
+def with_cpu_devices(env: dict, devices: int) -> tuple[dict, bool]:
+  """``env`` with XLA_FLAGS asking XLA's CPU backend for ``devices`` devices (for a process
+  that has not imported JAX yet), and whether it was set: a device count already in XLA_FLAGS
+  (the user's own) stands."""
+  flags = env.get("XLA_FLAGS", "")
+  if DEVICE_FLAG in flags or devices <= 1:
+    return env, False
+  return dict(env, XLA_FLAGS=f"{flags} {DEVICE_FLAG}={devices}".strip()), True

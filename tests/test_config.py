@@ -246,3 +246,17 @@ def test_analysis_of_the_paper_config_validates(monkeypatch):
   a = api.analysis_experiment(ROOT / "nowhere", 36_000)
   assert (a.steps, a.checkpoint_every, a.keep_period) == (36_000, 36_000, 0)
   assert a.learning.frozen and a.metrics.streams and a.metrics.record_window == 36_000
+
+
+def test_cpu_devices_of_an_experiment():
+  from pimax import machine
+  assert machine.cpu_devices(8, 2) == 1  # the default run: one device (a second one was slower)
+  assert machine.cpu_devices(96, 2) == 2  # the paper grid on 2 cores
+  assert machine.cpu_devices(96, 16) == 4  # ... on 16: at most MAX_CPU_DEVICES
+  assert machine.cpu_devices(1000, 3) == 2  # a power of two, at most the cores
+  assert machine.cpu_devices(47, 16) == 1 and machine.cpu_devices(48, 16) == 2
+  env, set_ = machine.with_cpu_devices({"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}, 2)
+  assert set_ and env["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false --xla_force_host_platform_device_count=2"
+  mine = {"XLA_FLAGS": "--xla_force_host_platform_device_count=8"}
+  assert machine.with_cpu_devices(mine, 2) == (mine, False)  # the user's own count stands
+  assert machine.with_cpu_devices({}, 1) == ({}, False)

@@ -110,8 +110,18 @@ def test_resume_refuses_another_config_layout_schema_or_model(toy, tmp_path):
     (d / "config.json").write_text(json.dumps(meta))
     return d
 
-  with pytest.raises(api.ResumeError, match="layout.*'device_count': 4"):
-    api.resume(edited("layout", lambda m: m["layout"].update(device_count=4)), quiet=True)
+  with pytest.raises(api.ResumeError, match="layout.*'fuse': 'none'"):
+    api.resume(edited("layout", lambda m: m["layout"].update(fuse="none")), quiet=True)
+  # On MuJoCo C the device count is not part of what a resume must match (a checkpoint holds the
+  # real runs only): the resume goes past the layout check, to the finished run's own refusal.
+  with pytest.raises(api.ResumeError, match="already complete"):
+    api.resume(edited("devices", lambda m: m["layout"].update(device_count=4, process_count=2)), quiet=True)
+
+  def on_mjx(m):
+    m["experiment"]["simulator"] = "mjx"
+    m["layout"].update(simulator="mjx", device_count=4)
+  with pytest.raises(api.ResumeError, match="layout.*'device_count': 4"):  # MJX's numbers depend on the layout
+    api.resume(edited("mjx-devices", on_mjx), quiet=True)
   with pytest.raises(results.NotResults, match="schema version 1"):
     api.resume(edited("schema", lambda m: m.pop("schema_version")), quiet=True)
   with pytest.raises(chain_meta.ModelMismatch, match="physics.timestep: 0.02 -> 0.01"):

@@ -1,4 +1,5 @@
-"""Runs sharded over 4 (fake CPU) devices: padding, agreement with 1 device, resume, layouts.
+"""Runs sharded over 4 (fake CPU) devices: padding, bitwise agreement with 1 device, resume on
+any device count, layouts.
 
 Each case runs pimax in a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=N,
 since the device count is fixed when JAX starts.
@@ -76,48 +77,48 @@ def test_sharded_grid_has_one_row_per_run_and_no_padding(runs):
     assert all(v.shape[0] == 3 for k, v in z.items() if k != "log_step")
 
 
-def test_four_devices_agree_with_one(runs):
-  """Tolerance: 1e-5 absolute on every summary metric and time series.
-
-  Each device computes its runs with the same per-run program, so the values
-  agree to float32 rounding here (on CPU we saw them equal); we do not promise
-  bitwise equality across layouts: a different per-device batch may vectorise
-  reductions differently, and long chaotic runs then drift apart.
-  """
+def test_four_devices_agree_with_one_bitwise(runs):
+  """On MuJoCo C every array of a run is the same bits on any device count: the learning and
+  the metrics run in fixed-shape blocks, and each device's Batch is bitwise a serial mj_step
+  loop. (MJX's numbers depend on the per-device batch: `test_warp_on_two_devices...`.)"""
   base, out = runs
-  r4, r1 = _rows(out[4]), _rows(out[1])
-  for a, b in zip(r4, r1):
-    for k in ("intrinsic_pi_final", "recorded_pi", "recorded_pi_mm", "coverage_entropy_final",
-              "windowed_coverage_mean"):
-      assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k
+  assert (out[4] / "summary.csv").read_text() == (out[1] / "summary.csv").read_text()
   for i in range(2):
     z4, z1 = _npz(out[4] / f"cohort_{i}.npz"), _npz(out[1] / f"cohort_{i}.npz")
-    for k in ("intrinsic_pi", "coverage_entropy", "alpha", "traj_head"):
-      np.testing.assert_allclose(z4[k], z1[k], atol=1e-5, err_msg=k)
+    assert sorted(z4) == sorted(z1)
+    for k in z4:
+      np.testing.assert_array_equal(z4[k], z1[k], err_msg=k)
 
 
-def test_resume_on_four_devices_is_bit_exact(runs):
+def test_checkpoints_hold_the_real_runs_only(runs):
+  import jax
+  from pimax.engine import checkpoint
   base, out = runs
-  part = base / "part"
+  for n in (4, 1):
+    step, saved = checkpoint.restore_host(out[n])
+    assert step == 500 and len(saved) == 2
+    for sv in saved:  # 3 seeds, padded to 4 on 4 devices: the checkpoint has no padding copy
+      assert {x.shape[0] for x in jax.tree.leaves(sv)} == {3}
+
+
+@pytest.mark.parametrize("devices", [4, 2, 1])
+def test_resume_on_any_device_count_is_bit_exact(runs, devices):
+  """A run of 4 devices, resumed from its step-250 checkpoint on 4, 2 or 1: the same bits."""
+  base, out = runs
+  part = base / f"part{devices}"
   shutil.copytree(out[4], part)
   for f in ("summary.csv", "cohort_0.npz", "cohort_1.npz", "intrinsic_pi.png"):
     (part / f).unlink()
   shutil.rmtree(part / "checkpoints" / "500")
-  proc = _pimax(4, "resume", str(part))
+  proc = _pimax(devices, "resume", str(part))
   assert proc.returncode == 0, proc.stdout + proc.stderr
   assert (part / "summary.csv").read_text() == (out[4] / "summary.csv").read_text()
   for i in range(2):
     a, b = _npz(part / f"cohort_{i}.npz"), _npz(out[4] / f"cohort_{i}.npz")
     for k in a:
       np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
-def test_resume_on_two_devices_is_refused(runs):
-  base, out = runs
-  proc = _pimax(2, "resume", str(out[4]))
-  assert proc.returncode == 2
-  assert "refusing to resume" in proc.stderr and "'device_count': 4" in proc.stderr
-  assert "'device_count': 2" in proc.stderr
+  segments = json.loads((part / "timing.json").read_text())["segments"]
+  assert [sg["kind"] for sg in segments] == ["run", "resume"] and segments[-1]["devices"] == devices
 
 
 def test_two_processes_of_two_devices_agree_with_one_process_of_four(runs):
@@ -159,3 +160,22 @@ def test_warp_on_two_devices_gives_each_its_own_contact_slots(runs, tmp_path):
   for a, b in zip(_rows(results[2]), _rows(results[1])):
     for k in ("intrinsic_pi_final", "recorded_pi_mm", "windowed_coverage_mean"):
       assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k
+
+
+def test_pimax_gives_a_wide_c_experiment_cpu_devices_of_its_own(tmp_path):
+  """With no device count in XLA_FLAGS, `pimax run` asks XLA for `machine.cpu_devices` CPU
+  devices before JAX starts: 48 runs on 2 threads get 2 (and the numbers are those of 1 device,
+  `test_four_devices_agree_with_one_bitwise`)."""
+  from pimax import machine
+  if machine.usable_cores() < 2:
+    pytest.skip("needs 2 cores")
+  cfg = tmp_path / "wide.toml"
+  cfg.write_text(MIXED.replace('name = "mixed"', 'name = "wide"').replace('control = ["split", "combined"]',
+                                                                          'control = ["split"]')
+                 .replace("seeds = 3", "seeds = 48"))
+  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+  proc = subprocess.run([sys.executable, "-m", "pimax.cli", "run", str(cfg), "--out", str(tmp_path / "w"), "--threads",
+                         "2"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=900)
+  assert proc.returncode == 0, proc.stdout + proc.stderr
+  assert "learning on 2 cpu device(s)" in proc.stderr
+  assert json.loads((tmp_path / "w" / "config.json").read_text())["layout"]["device_count"] == 2

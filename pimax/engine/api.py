@@ -167,7 +167,8 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
   if plan.simulator != then["simulator"]:
     raise ResumeError(f"refusing to resume {out}: it ran on the {then['simulator']} simulator and would continue on "
                       f"{plan.simulator} here ({plan.simulator_why}); a run continues on the simulator it began on")
-  if plan.layout() != then:
+  bound = simulator.get(plan.simulator).layout_bound(plan)
+  if plan_mod.resume_key(plan.layout(), bound) != plan_mod.resume_key(then, bound):
     raise ResumeError(f"refusing to resume {out}: checkpoint layout {then} != this machine's "
                       f"{plan.layout()}")
   chain_meta.check_same_model(meta, exp, f"resume {out}")
@@ -184,7 +185,7 @@ def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads
     print(announce(plan, threads), file=sys.stderr, flush=True)
   engine = program.build(plan, threads=threads)
   step, saved = checkpoint.restore(out, engine)
-  state = engine.from_saveable(saved)
+  state = engine.from_checkpoint(saved)
   return plan, *_loop_and_finish(engine, state, out, step, quiet, meta, clock,
                                  segment(plan, "resume", threads, clock.phases))
 

@@ -1,6 +1,6 @@
 """Orbax checkpoints of an experiment's state: save, list, restore.
 
-A checkpoint is `program.Engine.to_saveable`'s plain arrays (no zero-size leaves: a whole
+A checkpoint is `program.Engine.to_checkpoint`'s plain arrays (no zero-size leaves: a whole
 mjx.Data cannot be saved, so each run's physics is its chain's integration state; PRNG keys
 as key data), one item per cohort. Saves are asynchronous; orbax writes into a temporary
 directory and renames it when complete, so a killed process leaves only finished
@@ -31,7 +31,7 @@ def manager(out: pathlib.Path, keep: int = 3, keep_period: int = 0) -> ocp.Check
 
 
 def save(mngr: ocp.CheckpointManager, step: int, engine: program.Engine, state: program.State) -> None:
-  saved = engine.to_saveable(state)
+  saved = engine.to_checkpoint(state)
   mngr.save(step, args=ocp.args.StandardSave({f"cohort_{i}": sv.to_tree() for i, sv in enumerate(saved)}))
 
 
@@ -53,17 +53,24 @@ def _step(out: pathlib.Path, step: int | None) -> int:
 
 
 def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) -> tuple[int, tuple]:
-  """(step, per cohort the saved arrays as global arrays). Default step: the latest."""
+  """(step, per cohort the saved arrays as global arrays, for `Engine.from_checkpoint`). Default
+  step: the latest."""
   step = _step(out, step)
-  template = program.abstract_saveable(engine)
-  trees = {f"cohort_{i}": t.to_tree() for i, t in enumerate(template)}
   path = (pathlib.Path(out) / "checkpoints" / str(step) / "default").absolute()
-  if "j_log" not in dict(ocp.StandardCheckpointHandler().metadata(path)).get("cohort_0", {}):
+  meta = dict(ocp.StandardCheckpointHandler().metadata(path))
+  if engine.sim.layout_bound(engine.plan):
+    template = program.abstract_saveable(engine)
+    trees = {f"cohort_{i}": t.to_tree() for i, t in enumerate(template)}
+  else:  # the real runs (or every padded run, from before), whole on every device: `from_checkpoint` pads
+    import jax
+    rep = jax.sharding.NamedSharding(engine.mesh, jax.sharding.PartitionSpec())
+    trees = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=rep), meta)
+  if "j_log" not in meta.get("cohort_0", {}):
     for tree in trees.values():  # written before J was logged: restored without it (`SavedCohort.from_tree`)
-      del tree["j_log"]
+      tree.pop("j_log", None)
   with ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute()) as mngr:
     restored = mngr.restore(step, args=ocp.args.StandardRestore(trees))
-  return step, tuple(SavedCohort.from_tree(restored[f"cohort_{i}"]) for i in range(len(template)))
+  return step, tuple(SavedCohort.from_tree(restored[f"cohort_{i}"]) for i in range(len(engine.plan.cohorts)))
 
 
 def restore_host(out: pathlib.Path, step: int | None = None) -> tuple[int, list[SavedCohort]]:

@@ -112,6 +112,18 @@ class Plan:
                 programs=[list(p) for p in self.programs])
 
 
+def resume_key(layout: dict, bound: bool) -> dict:
+  """The part of a "layout" a resume must match. Where a run's numbers do not depend on the
+  device layout (``bound`` false: MuJoCo C) the device and process counts, and with them the
+  padding and the worlds' batch, are not in it: a checkpoint then holds the real runs only."""
+  if bound:
+    return layout
+  out = {k: v for k, v in layout.items() if k not in ("device_count", "process_count")}
+  out["cohorts"] = [{k: v for k, v in c.items() if k != "padded"} for c in layout.get("cohorts", [])]
+  out["worlds"] = [{k: v for k, v in w.items() if k != "batch"} for w in layout.get("worlds", [])]
+  return out
+
+
 def sizes(exp: cfg.Experiment) -> Sizes:
   """The metric buffers' lengths (the same for every run of an experiment)."""
   m = exp.metrics

@@ -63,8 +63,10 @@ class Engine:
   seeds: tuple  # per cohort: (padded,) uint32 seeds (global arrays)
   init: Callable  # () -> State
   programs: tuple  # per program: (models, params, physics, runs) -> (physics, runs, streams)
-  to_saveable: Callable  # State -> per cohort a SavedCohort (global arrays)
-  from_saveable: Callable  # per cohort SavedCohorts -> State
+  to_saveable: Callable  # State -> per cohort a SavedCohort (global arrays, every padded run)
+  from_saveable: Callable  # per cohort SavedCohorts (every padded run) -> State
+  to_checkpoint: Callable  # State -> per cohort what a checkpoint holds (MuJoCo C: the real runs only)
+  from_checkpoint: Callable  # per cohort what a checkpoint holds (or every padded run) -> State
   finals: Callable  # per cohort host saveable (real runs) -> per cohort finals.Finals (on the host, float64)
 
   def models(self, groups) -> tuple:
@@ -118,6 +120,18 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
                              (specs(every), P("runs"))))
   from_saveable = jax.jit(smap(lambda models, sv: _from_saveable(plan, sim, worlds, flats, models, sv),
                                (specs(every), P("runs"))), out_shardings=shard)
+  to_checkpoint, from_checkpoint = to_saveable, from_saveable
+  if not sim.layout_bound(plan):
+    # The C path's checkpoints hold the real runs only (replicated: the device count is not in
+    # them); a restore pads each cohort again with copies of its last real run, as the plan
+    # pads it, on any device count. (A checkpoint written padded restores the same way.)
+    real = jax.sharding.NamedSharding(mesh, P())
+    sizes = tuple(c.size for c in plan.cohorts)
+    pads = tuple(np.minimum(np.arange(c.padded), c.size - 1) for c in plan.cohorts)
+    to_checkpoint = jax.jit(lambda models, st: tuple(sv.runs(n) for sv, n in zip(to_saveable(models, st), sizes)),
+                            out_shardings=real)
+    from_checkpoint = jax.jit(lambda models, sv: from_saveable(
+        models, tuple(jax.tree.map(lambda x, i=i: x[i], c) for c, i in zip(sv, pads))), out_shardings=shard)
   m = plan.exp.metrics
   models = tuple(w.model for w in worlds)
   return Engine(plan=plan, sim=sim, mesh=mesh, worlds=worlds, flats=flats, params=params, seeds=seeds,
@@ -125,6 +139,8 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
                 programs=programs,
                 to_saveable=lambda st: to_saveable(models, st),
                 from_saveable=lambda sv: from_saveable(models, tuple(sv)),
+                to_checkpoint=lambda st: to_checkpoint(models, st),
+                from_checkpoint=lambda sv: from_checkpoint(models, tuple(sv)),
                 finals=lambda saved: [finals_mod.of_cohort(sv.record, [r.seed for r in c.runs], m.record_bins,
                                                            m.null_shifts) for c, sv in zip(plan.cohorts, saved)])
 

@@ -200,4 +200,8 @@ class Mjx:
             "warp_deterministic = true for bitwise reruns and resumes (about 9x slower per step)")
 
 
+  def layout_bound(self, plan: Plan) -> bool:
+    return True  # XLA's batched MJX rounds by the per-device batch: numbers depend on the layout
+
+
 SIMULATOR = Mjx()

@@ -268,5 +268,8 @@ class MujocoC:
   def resume_note(self, plan: Plan) -> None:
     return None  # a resume is bitwise on any thread count
 
+  def layout_bound(self, plan: Plan) -> bool:
+    return False  # a Batch per device is bitwise a serial mj_step loop; the learning is in fixed-shape blocks
+
 
 SIMULATOR = MujocoC()

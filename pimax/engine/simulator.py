@@ -92,6 +92,8 @@ class Simulator(Protocol):
   def describe(self, plan: Plan, threads: int | None) -> str: ...  # the plan line's "physics: ..."
   def describe_record(self, layout: dict, segment: dict, software: dict) -> str: ...  # a finished run's
   def resume_note(self, plan: Plan) -> str | None: ...  # what a resume promises, where it is not bitwise
+  def layout_bound(self, plan: Plan) -> bool: ...  # a run's numbers depend on the device layout (then a
+  # checkpoint holds every padded run and a resume needs the same device count)
 
   # -- per device, inside the program
   def init_data(self, world: World, model) -> Any: ...
