@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import pathlib
 
+import jax
 import orbax.checkpoint as ocp
 
 from pimax import results
@@ -32,6 +33,10 @@ def manager(out: pathlib.Path, keep: int = 3, keep_period: int = 0) -> ocp.Check
 
 def save(mngr: ocp.CheckpointManager, step: int, engine: program.Engine, state: program.State) -> None:
   saved = engine.to_checkpoint(state)
+  if not engine.sim.layout_bound(engine.plan) and jax.process_count() == 1:
+    # The real runs, whole on every device, as NumPy: orbax's first save of replicated device
+    # arrays took 9 s on 4 CPU devices (a copy program per array), of NumPy ones 0.1 s.
+    saved = jax.device_get(saved)
   mngr.save(step, args=ocp.args.StandardSave({f"cohort_{i}": sv.to_tree() for i, sv in enumerate(saved)}))
 
 
@@ -62,7 +67,6 @@ def restore(out: pathlib.Path, engine: program.Engine, step: int | None = None) 
     template = program.abstract_saveable(engine)
     trees = {f"cohort_{i}": t.to_tree() for i, t in enumerate(template)}
   else:  # the real runs (or every padded run, from before), whole on every device: `from_checkpoint` pads
-    import jax
     rep = jax.sharding.NamedSharding(engine.mesh, jax.sharding.PartitionSpec())
     trees = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=rep), meta)
   if "j_log" not in meta.get("cohort_0", {}):
