@@ -57,11 +57,12 @@ def describe(device: str | None = None) -> dict:
 # The learning of a MuJoCo C run is XLA CPU work on one device, which XLA's CPU backend hardly
 # spreads over cores (pinned to 2 cores: 0.82 of its 1-core time; on 16: none faster). Several
 # CPU devices split the runs instead, each device stepping its own Batch (on its share of the
-# threads) and learning its own runs at once. Measured (results/bench/cpu_devices_*.json): the
-# grid (96 runs) on 2 cores, 2 devices 0.88x the step of 1; on 16 cores, 2 devices 0.90x, 4
-# devices 0.79x, 8 1.65x, 16 3.6x (each device's callback then waits on the others for Python's
-# GIL); the default run (8 runs) on 2 cores, 2 devices 1.13x (slower). Hence at most 4 devices
-# and at least RUNS_PER_CPU_DEVICE runs on each. The results are the same bits at any count.
+# threads) and learning its own runs at once. Measured, paired in one process
+# (benchmarks/cpu_devices.py, results/bench/cpu_devices_paired_*.json): the grid (96 runs) on 2
+# cores, 2 devices 0.93x the step of 1; on 16 cores 2 devices 0.68-0.71x, 4 0.69-0.76x, 8 1.28x
+# (each device's callback waits on the others for Python's GIL); the default run (8 runs) 1.02x
+# on 2 cores, 1.13x on 16 (slower). Hence at most 4 devices and at least RUNS_PER_CPU_DEVICE
+# runs on each. The results are the same bits at any count.
 MAX_CPU_DEVICES = 4
 RUNS_PER_CPU_DEVICE = 24
 
