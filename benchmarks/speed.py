@@ -12,7 +12,11 @@ command, the git commit, the CPU (model, cores, caches, flags), the threads, ver
   paper_grid_wall_s           configs/paper.toml (96 runs) at 10^6 steps, all threads, projected the same way
   paper_grid_physics_only_s   the same runs' MuJoCo C physics alone (the engine's Batches stepped
                               without learning, the wheels driven by random commands), projected
-                              to 10^6 steps
+                              to 10^6 steps: one device's Batches, on all the threads
+
+Each MuJoCo C section runs on the CPU devices `pimax run` would give it (`machine.cpu_devices`:
+the grid 2 on 2 cores, 4 on 16; `devices` in its record); a device count in XLA_FLAGS makes
+every section use all of that count.
   threads, simulator
 and, on a host with a GPU (MJX-Warp installed), in the same call:
   mjx_warp_grid_wall_s        the grid on MJX-Warp (fuse auto: one world), projected the same way
@@ -47,14 +51,42 @@ SMALL_METRICS = ["metrics.record_window=1000", "metrics.traj_head=100", "metrics
                  "metrics.null_shifts=2"]
 
 
+def _cpu_devices_flag(threads: int) -> None:
+  """Before JAX starts: as many CPU devices as `pimax run` would give the paper grid (the widest
+  experiment here), unless XLA_FLAGS names a count (then every section uses all of them)."""
+  from pimax import machine
+  env, _ = machine.with_cpu_devices(dict(os.environ), machine.cpu_devices(96, threads))
+  os.environ.update(env)
+
+
+def _engine(exp, threads: int | None, devices: int | None = None):
+  """The engine of ``exp`` as `pimax run` lays it out: on MuJoCo C on the CPU devices
+  `machine.cpu_devices` picks (``devices`` to override), of those this process has; else (MJX)
+  on every device."""
+  import jax
+  from jax.sharding import AxisType
+  from pimax import machine
+  from pimax.engine import api, plan as plan_mod, program
+  plan = api.make_plan(exp)
+  if plan.simulator != "mujoco" or _USER_DEVICES:
+    return program.build(plan, threads=threads)
+  d = min(devices or machine.cpu_devices(len(plan.runs), threads or machine.usable_cores()), jax.device_count("cpu"))
+  plan = plan_mod.make_plan(exp, devices=d, backend="cpu", cpu_devices=d)
+  mesh = jax.make_mesh((d,), ("runs",), axis_types=(AxisType.Auto,), devices=jax.devices("cpu")[:d])
+  return program.build(plan, mesh=mesh, threads=threads)
+
+
+_USER_DEVICES = "--xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
+
+
 def engine_rate(exp, threads: int | None, chunks: int = 3, save: bool = True) -> dict:
   """Build + compile + first chunk, the median of ``chunks`` timed chunks, one orbax save; and
   the experiment's wall time at its full length projected from them."""
   import jax
-  from pimax.engine import api, checkpoint, program
+  from pimax.engine import checkpoint
   t0 = time.perf_counter()
-  plan = api.make_plan(exp)
-  engine = program.build(plan, threads=threads)
+  engine = _engine(exp, threads)
+  plan = engine.plan
   state, _ = engine.advance(engine.init())
   jax.block_until_ready([s.t for s in state.runs])
   first = time.perf_counter() - t0
@@ -75,7 +107,8 @@ def engine_rate(exp, threads: int | None, chunks: int = 3, save: bool = True) ->
       save_s = time.perf_counter() - t1
       mngr.close()
   saves = exp.steps // exp.checkpoint_every
-  return dict(runs=len(plan.runs), simulator=plan.simulator, impl=plan.impl, fuse=plan.fuse, chunk=exp.chunk,
+  return dict(runs=len(plan.runs), simulator=plan.simulator, impl=plan.impl, fuse=plan.fuse, devices=plan.devices,
+              chunk=exp.chunk,
               compile_and_first_chunk_s=first, chunk_s=times, us_per_control_step=per_step * 1e6,
               checkpoint_save_s=save_s, checkpoints=saves, steps=exp.steps,
               projected_wall_s=first + per_step * (exp.steps - exp.chunk) + saves * save_s,
@@ -85,9 +118,9 @@ def engine_rate(exp, threads: int | None, chunks: int = 3, save: bool = True) ->
 
 def physics_only(exp, threads: int | None, steps: int = 200) -> float:
   """µs per control step of the experiment's MuJoCo C Batches stepped alone, the wheels driven
-  by random commands (driven chains cost more than resting ones), after 100 driven steps."""
-  from pimax.engine import api, program
-  engine = program.build(api.make_plan(exp), threads=threads)
+  by random commands (driven chains cost more than resting ones), after 100 driven steps: on
+  one device's Batches, so on all ``threads``."""
+  engine = _engine(exp, threads, devices=1)
   views = [(v, w.host.substeps) for w in engine.worlds for v in w.host.views.values()]
   rng = np.random.default_rng(0)
   cmds = [rng.uniform(-1, 1, (steps + 100,) + v.ctrl.shape) * v.v_max for v, _ in views]
@@ -199,6 +232,7 @@ def main():
   args = ap.parse_args()
   from pimax import machine
   threads = args.threads or machine.usable_cores()
+  _cpu_devices_flag(threads)
   res = dict(common.provenance(), threads=threads, simulator="mujoco")
   sections = args.sections.split(",")
   cpu = res["machine"]["cpu"]["model"].replace("(R)", "").replace(" ", "_").replace("/", "_")
