@@ -30,7 +30,8 @@ def build() -> argparse.ArgumentParser:
                    "'learning.schedule=\"floored\"' (repeatable)")
   quiet = dict(action="store_true", help="no progress bar")
   threads = dict(type=int, default=None, metavar="N",
-                 help="MuJoCo C threads for the mujoco simulator (default: every core this process may use); "
+                 help="MuJoCo C threads for the mujoco simulator, in all (default: every core this process may use; "
+                      "a wide experiment's CPU devices share them, and get no more devices than N); "
                       "results do not depend on it")
   _engine_commands(sub, fmt, sets, quiet, threads)
   _results_commands(sub, fmt)
