@@ -103,8 +103,8 @@ def test_checkpoints_hold_the_real_runs_only(runs):
 
 @pytest.mark.parametrize("devices", [2, 1])
 def test_resume_on_another_device_count_is_bit_exact(runs, devices):
-  """A run of 4 devices, resumed from its step-250 checkpoint on 2 or on 1: the same bits (on 4,
-  as the run itself: `test_engine`'s resumes)."""
+  """A run of 4 devices, resumed from its step-250 checkpoint on 2 or on 1: the same bits. (A
+  resume on the run's own layout: `test_engine`'s SIGKILL and SIGINT resumes.)"""
   base, out = runs
   part = base / f"part{devices}"
   shutil.copytree(out[4], part)
