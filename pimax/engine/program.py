@@ -4,8 +4,10 @@
 simulator (`engine.simulator`: one `Simulator` per backend), every
 program's flat layout of runs and per-run values — and returns a frozen `Engine` whose jitted
 functions are pure functions of arrays: `init` (fresh state), `programs[p]` (program p of
-`plan.programs` one chunk further), `to_saveable` / `from_saveable` (the checkpoint's plain
-arrays, one dict per cohort) and `finals` (recorded-data PI and its null at the end, on the
+`plan.programs` one chunk further), `to_saveable` / `from_saveable` (every run's state as
+plain arrays, one `SavedCohort` per cohort), `to_checkpoint` / `from_checkpoint` (what a
+checkpoint holds: on MuJoCo C the real runs only, padded again on restore, so that no device
+count is in it) and `finals` (recorded-data PI and its null at the end, on the
 host: `engine.finals`).
 
 A chunk is `lax.scan` over log intervals of `lax.scan` over control steps; one control step

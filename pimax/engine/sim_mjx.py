@@ -199,7 +199,6 @@ class Mjx:
             "experiment (same config, seeds, state) but not bit for bit as an uninterrupted run would; set "
             "warp_deterministic = true for bitwise reruns and resumes (about 9x slower per step)")
 
-
   def layout_bound(self, plan: Plan) -> bool:
     return True  # XLA's batched MJX rounds by the per-device batch: numbers depend on the layout
 
