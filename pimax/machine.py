@@ -60,9 +60,9 @@ def describe(device: str | None = None) -> dict:
 # threads) and learning its own runs at once. Measured, paired in one process
 # (benchmarks/cpu_devices.py, results/bench/cpu_devices_paired_*.json): the grid (96 runs) on 2
 # cores, 2 devices 0.93x the step of 1; on 16 cores 2 devices 0.68-0.71x, 4 0.69-0.76x, 8 1.28x
-# (each device's callback waits on the others for Python's GIL); the default run (8 runs) 1.02x
-# on 2 cores, 1.13x on 16 (slower). Hence at most 4 devices and at least RUNS_PER_CPU_DEVICE
-# runs on each. The results are the same bits at any count.
+# (not diagnosed: each device's callback needs Python's GIL, each its own Batch threads); the
+# default run (8 runs) 1.02x on 2 cores, 1.13x on 16 (slower). Hence at most 4 devices and at
+# least RUNS_PER_CPU_DEVICE runs on each. The results are the same bits at any count.
 MAX_CPU_DEVICES = 4
 RUNS_PER_CPU_DEVICE = 24
 
