@@ -46,6 +46,14 @@ def cpu_name() -> str:
   return machine.cpu()["model"].replace(" ", "_").replace("(R)", "").replace("/", "_")
 
 
+def c_engine(exp, devices: int, threads: int | None):
+  """The engine of a MuJoCo C experiment on the first ``devices`` CPU devices of this process
+  (which may have more): a plan and a mesh of that many."""
+  from pimax.engine import plan as plan_mod, program, sharding
+  plan = plan_mod.make_plan(exp, devices=devices, backend="cpu", cpu_devices=devices)
+  return program.build(plan, mesh=sharding.make_mesh("cpu", devices), threads=threads)
+
+
 def card() -> str:
   import jax
   dev = jax.devices()[0]

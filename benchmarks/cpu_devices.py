@@ -29,17 +29,13 @@ EXPERIMENTS = {"default": ("configs/default.toml", []), "grid": ("configs/paper.
 
 def measure(name: str, devices: list[int], threads: int, steps: int, rounds: int) -> dict:
   import jax
-  from jax.sharding import AxisType
   from pimax import config, machine
-  from pimax.engine import plan as plan_mod, program
   path, sets = EXPERIMENTS[name]
   exp = config.load(common.ROOT / path, sets + [f"chunk={steps}", f"steps={4 * steps}",
                                                 f"checkpoint_every={4 * steps}", "keep_period=0"])
   engines = {}
   for d in devices:
-    plan = plan_mod.make_plan(exp, devices=d, backend="cpu", cpu_devices=d)
-    mesh = jax.make_mesh((d,), ("runs",), axis_types=(AxisType.Auto,), devices=jax.devices("cpu")[:d])
-    engine = program.build(plan, mesh=mesh, threads=threads)
+    engine = common.c_engine(exp, d, threads)
     engines[d] = [engine, engine.init()]
 
   def chunk(d):
@@ -86,8 +82,8 @@ def main():
   threads = args.threads or machine.usable_cores()
   rows = [measure(name, devices, threads, args.steps, args.rounds) for name in args.experiments.split(",")]
   data = dict(common.provenance(), rows=rows)
-  cpu = data["machine"]["cpu"]["model"].replace(" ", "_").replace("(R)", "").replace("/", "_")
-  out = common.write(args.out or common.ROOT / "results" / "bench" / f"cpu_devices_paired_{cpu}.json", data)
+  out = common.write(args.out or common.ROOT / "results" / "bench" / f"cpu_devices_paired_{common.cpu_name()}.json",
+                     data)
   print(f"wrote {out}")
 
 

@@ -240,7 +240,7 @@ def _learning_s(engine, exp, steps: int, repeats: int) -> float:
   import jax
   import jax.numpy as jnp
   from jax.sharding import PartitionSpec as P
-  from pimax.engine import layout, runs
+  from pimax.engine import runs
   smap = lambda f, n_in: jax.jit(jax.shard_map(f, mesh=engine.mesh, in_specs=(P("runs"),) * n_in,
                                                out_specs=P("runs"), check_vma=False))
   devices = engine.mesh.size

@@ -55,7 +55,8 @@ def _cpu_devices_flag(threads: int) -> None:
   """Before JAX starts: as many CPU devices as `pimax run` would give the paper grid (the widest
   experiment here), unless XLA_FLAGS names a count (then every section uses all of them)."""
   from pimax import machine
-  env, _ = machine.with_cpu_devices(dict(os.environ), machine.cpu_devices(96, threads))
+  runs = len(load("configs/paper.toml", []).runs())
+  env, _ = machine.with_cpu_devices(dict(os.environ), machine.cpu_devices(runs, threads))
   os.environ.update(env)
 
 
@@ -64,16 +65,13 @@ def _engine(exp, threads: int | None, devices: int | None = None):
   `machine.cpu_devices` picks (``devices`` to override), of those this process has; else (MJX)
   on every device."""
   import jax
-  from jax.sharding import AxisType
   from pimax import machine
-  from pimax.engine import api, plan as plan_mod, program
+  from pimax.engine import api, program
   plan = api.make_plan(exp)
   if plan.simulator != "mujoco" or _USER_DEVICES:
     return program.build(plan, threads=threads)
   d = min(devices or machine.cpu_devices(len(plan.runs), threads or machine.usable_cores()), jax.device_count("cpu"))
-  plan = plan_mod.make_plan(exp, devices=d, backend="cpu", cpu_devices=d)
-  mesh = jax.make_mesh((d,), ("runs",), axis_types=(AxisType.Auto,), devices=jax.devices("cpu")[:d])
-  return program.build(plan, mesh=mesh, threads=threads)
+  return common.c_engine(exp, d, threads)
 
 
 _USER_DEVICES = "--xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")

@@ -11,12 +11,13 @@ import numpy as np
 from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
 
 
-def make_mesh(backend: str | None = None):
-  """A 1-D mesh over every device (all hosts) of ``backend`` (default: JAX's) along the run axis.
+def make_mesh(backend: str | None = None, count: int | None = None):
+  """A 1-D mesh over every device (all hosts) of ``backend`` (default: JAX's) along the run axis,
+  or over its first ``count``.
 
   Auto axis types: MJX's internal scatters fail under explicit sharding.
   """
-  devices = jax.devices(backend)
+  devices = jax.devices(backend)[:count]
   return jax.make_mesh((len(devices),), ("runs",), axis_types=(AxisType.Auto,), devices=devices)
 
 
