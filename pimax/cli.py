@@ -3,6 +3,8 @@ predictive information of their own sensors (Zahedi, Ay & Der 2010). See docs/me
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import pathlib
@@ -54,6 +56,29 @@ def main(argv=None) -> int:
   except ValueError as e:  # every error of ours: config, results, resume, checkpoints
     print(f"pimax: error: {e}", file=sys.stderr)
     return EXIT_USAGE
+  except OSError as e:  # a full disk, a read-only mount, no permission: one line naming the path
+    if e.errno not in _FILE_ERRORS:
+      raise
+    print(f"pimax: error: {file_error(e)}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+_FILE_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
+
+
+def file_error(e: OSError) -> str:
+  """One line for an OSError of the file system: the path, what went wrong, and for a full disk
+  the free space where it was writing. The directory is left as its last finished checkpoint
+  and atomically written files had it."""
+  import shutil
+  path = pathlib.Path(e.filename) if e.filename else None
+  text = f"{path}: {e.strerror or e}" if path else str(e)
+  if e.errno in (errno.ENOSPC, errno.EDQUOT) and path is not None:
+    where = next((p for p in [path, *path.parents] if p.exists()), None)
+    if where is not None:
+      text += f" ({shutil.disk_usage(where).free:,} bytes free on its file system)"
+    text += "; free some space, then `pimax resume` continues from the last finished checkpoint"
+  return text
 
 
 def _dispatch(args) -> int:
@@ -83,19 +108,23 @@ def _run(args) -> int:
                      f"{', '.join(f'{s:,}' for s in have) or 'none'}")
   out = args.out or pathlib.Path("results") / exp.name
   check_out(out, exp)
+  config.check_memory(exp)
   if exp.checkpoint_every > exp.steps:
     print(f"pimax: note: checkpoint_every={exp.checkpoint_every:,} > steps={exp.steps:,}: the one checkpoint is "
           f"at the end, so an interrupted run starts again from step 0", file=sys.stderr)
-  _cpu_devices(exp, args.threads)
-  return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out, exp.steps)
+  with writing(out, create=True):
+    check_out(out, exp, locked=True)  # again, now that no other writer can change it
+    _cpu_devices(exp, args.threads)
+    return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out, exp.steps)
 
 
 def _resume(args) -> int:
   from pimax import results
   exp, _ = results.read_config(args.dir)
-  _cpu_devices(exp, args.threads)
-  return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads), args.dir,
-                 exp.steps, resume=True)
+  with writing(args.dir):
+    _cpu_devices(exp, args.threads)
+    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads), args.dir,
+                   exp.steps, resume=True)
 
 
 def _analyze(args) -> int:
@@ -103,9 +132,32 @@ def _analyze(args) -> int:
   results.load(args.dir)  # finished?
   if args.steps < 1:
     raise CliError(f"--steps={args.steps}: must be >= 1")
-  _cpu_devices(results.read_config(args.dir)[0], args.threads)
-  return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet, threads=args.threads),
-                 args.dir / "analysis", args.steps)
+  with writing(args.dir):
+    _cpu_devices(results.read_config(args.dir)[0], args.threads)
+    return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet, threads=args.threads),
+                   args.dir / "analysis", args.steps)
+
+
+def _first_process() -> bool:
+  """Whether this is the first (or only) process: under PIMAX_DISTRIBUTED, as the launcher
+  numbers it (JAX_PROCESS_ID, SLURM_PROCID or Open MPI's rank), before JAX starts."""
+  if os.environ.get("PIMAX_DISTRIBUTED", "0") != "1":
+    return True
+  for var in ("JAX_PROCESS_ID", "SLURM_PROCID", "OMPI_COMM_WORLD_RANK"):
+    if var in os.environ:
+      return os.environ[var] == "0"
+  return True
+
+
+def writing(d: pathlib.Path, create: bool = False):
+  """The lock of one writer per directory (`results.lock`) for the block; a directory that does
+  not exist is an error unless ``create``. Only the first process of a multi-process run takes it."""
+  from pimax import results
+  from pimax.results import lock
+  d = pathlib.Path(d)
+  if not create and not d.is_dir():
+    raise results.NotResults(f"{d}: no such directory, not a results directory")
+  return lock.hold(d, take=_first_process())
 
 
 def _report(args) -> int:
@@ -136,17 +188,43 @@ def _animate(args) -> int:
 
 def _slim(args) -> int:
   from pimax import results
-  info = results.slim(args.dir, args.keep_runs, args.keep_steps, args.trajectories, args.summary_only,
-                      model=not args.drop_model)
+  results.read_config(args.dir)
+  with writing(args.dir):
+    info = results.slim(args.dir, args.keep_runs, args.keep_steps, args.trajectories, args.summary_only,
+                        model=not args.drop_model)
   print(f"{args.dir}: removed {', '.join(info['removed']) or 'nothing'}; trimmed {len(info['trimmed'])} "
         f"file(s) (slim.json says what)")
+  return 0
+
+
+def _join(args) -> int:
+  from pimax import results
+  from pimax.results import lock, union
+  out = args.out
+  if out.is_file() or (out.is_dir() and any(p.name not in lock.OURS for p in out.iterdir())):
+    raise CliError(f"--out {out}: not an empty directory; the join goes into a new one")
+  union.check_parts(union.load_parts(args.parts, out))  # refused before --out is made
+  with writing(out, create=True):
+    res = union.join_seeds(args.parts, out)
+    from pimax.report import figures, report
+    figures.intrinsic_pi(out / "intrinsic_pi.png", [c.spec for c in res.cohorts],
+                         [c.arrays()["intrinsic_pi"] for c in res.cohorts], res.exp.metrics.log_every, res.control_dt,
+                         res.exp.steps, res.branch_step)
+    made = report.report(out)
+  seeds = ", ".join(f"{p['dir']} ({len(p['seeds'])})" for p in res.meta["joined"])
+  print(f"joined {len(res.rows)} runs from {seeds} -> {out}: summary.csv, cohort_*.npz, config.json, timing.json"
+        f"{', analysis/' if (out / 'analysis').is_dir() else ''}, report.md ({len(made['figures'])} figures)")
+  if res.simulator == "mjx":
+    print("note: MJX runs depend on the batch they shared: compare a join by distribution over seeds", file=sys.stderr)
+  results.read_config(out)
   return 0
 
 
 def _migrate(args) -> int:
   from pimax import migrate
   for d in args.dirs:
-    done = migrate.migrate(d)
+    with writing(d):
+      done = migrate.migrate(d)
     for f, lacks in done:
       print(f"{f}: recorded {', '.join(lacks)}")
     if not done:
@@ -181,7 +259,7 @@ def _tabular(args) -> int:
   return 0
 
 
-_COMMANDS = {"run": _run, "resume": _resume, "analyze": _analyze, "report": _report, "animate": _animate, "slim": _slim, "migrate": _migrate, "optimum": _optimum, "tabular": _tabular}
+_COMMANDS = {"run": _run, "resume": _resume, "analyze": _analyze, "report": _report, "animate": _animate, "slim": _slim, "migrate": _migrate, "join": _join, "optimum": _optimum, "tabular": _tabular}
 
 
 def check_threads(threads: int | None) -> None:
@@ -213,15 +291,19 @@ def _cpu_devices(exp, threads: int | None) -> None:
   os.environ.update(env)
 
 
-def check_out(out: pathlib.Path, exp) -> None:
+def check_out(out: pathlib.Path, exp, locked: bool = False) -> None:
   """Refuses, before anything is built, an output path that is a file (or under one), or a
   non-empty directory that is not this experiment's unfinished results."""
   from pimax import config
   for p in [out, *out.parents]:
     if p.exists() and not p.is_dir():
       raise CliError(f"--out {out}: {p} is a file, not a directory")
-  if not out.is_dir() or not any(out.iterdir()):
+  from pimax import results
+  from pimax.results import lock
+  if not out.is_dir() or not any(p.name not in lock.OURS for p in out.iterdir()):
     return
+  if not locked:
+    lock.check_free(out)  # a directory being written: say by whom, before what it holds
   f = out / "config.json"
   if not f.is_file():
     raise CliError(f"--out {out}: not empty and not a results directory; choose another --out")
@@ -236,7 +318,7 @@ def check_out(out: pathlib.Path, exp) -> None:
   if (out / "summary.csv").is_file():
     raise CliError(f"--out {out}: holds this experiment's finished results; `{_prog()} report {out}` reports them, "
                    f"or choose another --out")
-  if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
+  if results.checkpoint_steps(out):  # an unfinished first save (a tmp directory) is no run: it starts again
     raise CliError(f"--out {out}: holds this experiment's unfinished run; `{_prog()} resume {out}` continues it, "
                    f"or choose another --out")
 
@@ -245,12 +327,20 @@ def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = Fa
   """Imports JAX and the engine, runs ``call(api)``, prints the run's table; SIGINT (Ctrl-C) or
   SIGTERM, in any phase, ends it with exit code 130 or 143 and the step that is safe
   (`pimax.stopper`: at the end of the chunk once the run is under way)."""
+  import logging
   from pimax import stopper
+  # orbax logs each failure of its threads with a traceback (absl); pimax says what failed in one
+  # line (`checkpoint.save_failed`) and what is saved.
+  logging.getLogger("absl").setLevel(logging.CRITICAL)
   stopper.watch(out, steps, resume, _prog())
   _maybe_distributed()
-  from pimax.engine import api, loop
+  from pimax.engine import api, checkpoint, loop
   try:
     plan, rows, timing = call(api)
+  except checkpoint.SaveFailed as e:  # orbax's threads may still hold the failed save: leave at once
+    print(f"pimax: error: {e}", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(EXIT_USAGE)
   except loop.Interrupted as e:
     print(stopper.message(e.out, steps, resume, _prog(), e.signum), file=sys.stderr)
     return stopper.exit_code(e.signum)

@@ -111,6 +111,14 @@ def _results_commands(sub, fmt) -> None:
                        formatter_class=fmt)
   mig.add_argument("dirs", type=pathlib.Path, nargs="+", metavar="DIR", help="results directories (and their analysis runs)")
 
+  join = sub.add_parser("join", help="one results directory from parts that ran apart by seeds (and its report)",
+                        formatter_class=fmt,
+                        description="Join results directories that differ only in their seeds (a sweep split over "
+                                    "hosts) into one, as one run of all the seeds writes it, and report it. "
+                                    "Not `report --with`, which reports other configurations run apart.")
+  join.add_argument("parts", type=pathlib.Path, nargs="+", metavar="PART", help="finished results directories")
+  join.add_argument("--out", type=pathlib.Path, required=True, help="the joined results directory (new or empty)")
+
   opt = sub.add_parser("optimum", help="the attainable maximum of J on each controller's learned model",
                        formatter_class=fmt)
   opt.add_argument("paths", type=pathlib.Path, nargs="+", metavar="PATH",

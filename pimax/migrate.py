@@ -20,11 +20,10 @@ of a run are never touched. Every config.json under DIR is migrated (an analysis
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 
 from pimax import config as cfg
-from pimax.results.files import RETIRED, needs_migration
+from pimax.results.files import RETIRED, NotResults, atomic_text, needs_migration, read_timing
 
 def migrated(meta: dict, timing: dict | None) -> dict:
   """config.json ``meta`` as this pimax writes it (module docstring)."""
@@ -53,13 +52,18 @@ def migrated(meta: dict, timing: dict | None) -> dict:
 def migrate(d: pathlib.Path) -> list[tuple[pathlib.Path, list[str]]]:
   """Migrates every config.json under ``d``; returns (file, what it lacked) for each rewritten."""
   d = pathlib.Path(d)
+  if not d.is_dir():
+    raise NotResults(f"{d}: no such directory, not a results directory")
   if not (d / "config.json").is_file():
-    raise FileNotFoundError(f"{d}: no config.json, not a results directory")
+    raise NotResults(f"{d}: no config.json, not a results directory (migrate rewrites a run's config.json)")
   done = []
   for f in sorted(d.rglob("config.json")):
     if "checkpoints" in f.relative_to(d).parts:
       continue
-    meta = json.loads(f.read_text())
+    try:
+      meta = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+      raise NotResults(f"{f}: not valid JSON ({e})") from None
     if meta.get("schema_version") != cfg.SCHEMA_VERSION:
       raise ValueError(f"{f}: schema version {meta.get('schema_version') or 1}; migrate converts "
                        f"version {cfg.SCHEMA_VERSION} directories only")
@@ -67,9 +71,7 @@ def migrate(d: pathlib.Path) -> list[tuple[pathlib.Path, list[str]]]:
     if not lacks:
       continue
     t = f.parent / "timing.json"
-    new = migrated(meta, json.loads(t.read_text()) if t.is_file() else None)
-    tmp = f.with_suffix(".json.tmp")
-    tmp.write_text(cfg.dumps(new))
-    os.replace(tmp, f)
+    new = migrated(meta, read_timing(f.parent))
+    atomic_text(f, cfg.dumps(new))
     done.append((f, lacks))
   return done

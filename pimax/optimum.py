@@ -225,19 +225,26 @@ def run(paths: list[pathlib.Path], out: pathlib.Path | None = None, like: pathli
   out.mkdir(parents=True, exist_ok=True)
   t0 = time.perf_counter()
   rows = optimise(models, quiet=quiet, **kw)
-  with open(out / "optimum.csv", "w", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(rows)
-  np.savez_compressed(out / "optimum_starts.npz", **{f"{r['label']}|{r['family']}|{r['run']}|{r['controller']}": r["ratios"]
-                                                     for r in rows})
+  from pimax.results import atomic, atomic_text
+
+  def table(tmp):
+    with open(tmp, "w", newline="") as f:
+      w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+      w.writeheader()
+      w.writerows(rows)
+
+  def starts(tmp):
+    with open(tmp, "wb") as f:
+      np.savez_compressed(f, **{f"{r['label']}|{r['family']}|{r['run']}|{r['controller']}": r["ratios"] for r in rows})
+  atomic(out / "optimum.csv", table)
+  atomic(out / "optimum_starts.npz", starts)
   import jax
   defaults = {k: p.default for k, p in inspect.signature(optimise).parameters.items()
               if p.default is not inspect.Parameter.empty and k != "quiet"}
   settings = dict(defaults, **kw)
   from pimax import machine
   device = str(jax.devices()[0].device_kind)
-  (out / "optimum.json").write_text(json.dumps(dict(
+  atomic_text(out / "optimum.json", json.dumps(dict(
       experiment=str(d), sources=[m.source for m in models], settings=settings, low_visits=LOW_VISITS,
       wall_s=round(time.perf_counter() - t0, 1), jax=jax.__version__, device=device,
       command=command,

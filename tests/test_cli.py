@@ -26,7 +26,8 @@ def test_version_and_help_with_defaults():
   from pimax import cli as cli_mod
   parser = cli_mod._parser()
   subs = next(a for a in parser._actions if a.dest == "cmd").choices
-  assert set(subs) == {"run", "resume", "analyze", "report", "animate", "slim", "migrate", "optimum", "tabular"}
+  assert set(subs) == {"run", "resume", "analyze", "report", "animate", "slim", "migrate", "join", "optimum",
+                         "tabular"}
   for name, sub in subs.items():
     fmt = sub._get_formatter()
     for action in sub._actions:

@@ -88,14 +88,13 @@ def make_step(model: mujoco.MjModel, chains: int | Sequence[int], params: ChainP
   if not np.array_equal(actuators, np.arange(model.nu)):
     raise ValueError("make_step: actuators must be in chain and robot order (left, right)")
   substeps = params.substeps
-  multistep = mjx_warp.multistep(substeps)
 
   def step(mjx_model, data, actions):
     # v_max from the model (the actuators' ctrlrange), so a v_max sweep batches like any field.
     v_max = mjx_model.actuator_ctrlrange[0, 1]
     data = data.replace(ctrl=jnp.clip(actions, -1.0, 1.0) * v_max)
-    if mjx_model.impl == mjx.Impl.WARP:
-      data = multistep(mjx_model, data)
+    if mjx_model.impl == mjx.Impl.WARP:  # only here is Warp imported: `impl = "jax"` needs no warp-lang
+      data = mjx_warp.multistep(substeps)(mjx_model, data)
     else:
       data, _ = jax.lax.scan(lambda d, _: (mjx.step(mjx_model, d), None), data, None, length=substeps)
     sensors = jnp.clip(data.qvel[wheel_dofs] / v_max, -1.0, 1.0)

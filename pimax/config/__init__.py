@@ -22,11 +22,12 @@ import pathlib
 import tomllib
 
 from pimax.config.checks import _check_type, _fields, _is_int, did_you_mean, validate
+from pimax.config.limits import check_memory
 from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
                                  SIMULATORS, CohortShape, ConfigError, Experiment, Init, LearningPoint, Learning, Metrics, Run, controllers,
                                  _plain, dotted, label, resolved_params, sensor_states)
 
-__all__ = ["CONTROL", "FUSE", "IMPLS", "SIMULATORS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION",
+__all__ = ["check_memory", "CONTROL", "FUSE", "IMPLS", "SIMULATORS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION",
            "CohortShape", "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers", "dotted",
            "label", "resolved_params", "sensor_states",
            "validate", "load", "from_dict", "parse_parent", "with_sets", "with_values", "parse_set", "deep_update", "diff", "dumps"]
@@ -118,9 +119,12 @@ def load(path: str | pathlib.Path | None, sets: list[str] = ()) -> Experiment:
     if not path.is_file():
       raise ConfigError(f"config file {str(path)!r} does not exist")
     try:
-      data = tomllib.loads(path.read_text())
+      data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
       raise ConfigError(f"{path}: not valid TOML ({e})")
+    except UnicodeDecodeError as e:
+      raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}); an experiment file is TOML, "
+                        f"which is UTF-8")
     data.setdefault("name", path.stem)
   for item in sets:
     deep_update(data, parse_set(item))

@@ -11,6 +11,7 @@ import typing
 from typing import Any
 
 from pimax.chain import params as chain_params
+from pimax.config import limits
 from pimax.config.names import (CONTROL, FUSE, GRADIENTS, IMPLS, PER_RUN, SCHEDULES, SIMULATORS, ConfigError, _plain, dotted,
                                 resolved_params)
 # (An `Experiment` in the annotations is pimax.config.schema's, which imports this module.)
@@ -109,7 +110,7 @@ def validate(exp: Experiment) -> None:
   _positive_int("keep_checkpoints", exp.keep_checkpoints, 0)
   _positive_int("keep_period", exp.keep_period, 0)
   if exp.keep_period and exp.keep_period % exp.checkpoint_every:
-    raise ConfigError(f"keep_period={exp.keep_period}: must be a multiple of checkpoint_every={exp.checkpoint_every}")
+    raise ConfigError(_keep_period_error(exp))
   if exp.steps % exp.chunk:
     raise ConfigError(f"steps={exp.steps}: must be a multiple of chunk={exp.chunk}")
   if exp.checkpoint_every % exp.chunk:
@@ -131,6 +132,16 @@ def validate(exp: Experiment) -> None:
     raise ConfigError("init.combine_split=true needs init.parent (a results directory of split runs)")
   _validate_learning(exp)
   _validate_physics(exp)
+  limits.check_world(exp)
+
+
+def _keep_period_error(exp: Experiment) -> str:
+  """keep_period against checkpoint_every, with the `--set` that mends it (a file's keep_period
+  often meets a checkpoint_every changed on the command line)."""
+  every, period = exp.checkpoint_every, exp.keep_period
+  up = -(-period // every) * every
+  return (f"keep_period={period}: must be a multiple of checkpoint_every={every}; add --set keep_period={up} "
+          f"(the nearest multiple above) or --set keep_period=0 (keep no extra checkpoints)")
 
 
 def _validate_metrics(exp: Experiment) -> None:

@@ -78,6 +78,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   phases = segment.setdefault("phases_s", {}) if segment is not None else {}
   t_start, step, t_warm = time.perf_counter(), start, None
   began = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+  finished = False
 
   def timing(now: int) -> dict:
     wall = time.perf_counter() - t_start
@@ -89,7 +90,10 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
 
   def saving(fn, *args) -> None:  # a checkpoint handed to orbax, or waited for: timed as such
     t = time.perf_counter()
-    fn(*args)
+    try:
+      fn(*args)
+    except Exception as e:  # orbax's own error (in its threads) for what is one line: a full disk, say
+      raise checkpoint.save_failed(out, e) from None
     phases["checkpoints_s"] = phases.get("checkpoints_s", 0.0) + time.perf_counter() - t
 
   def record(now: int) -> None:
@@ -121,12 +125,17 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
       else:
         bar.chunk(step, t_warm)
     saving(mngr.wait_until_finished)
+    finished = True
   except KeyboardInterrupt:
-    mngr.wait_until_finished()
+    saving(mngr.wait_until_finished)
     have = checkpoint.steps(out)
     raise Interrupted(pathlib.Path(out), have[-1] if have else None) from None
   finally:
     stopper.disarm()
-    mngr.close()
     bar.close()
+    try:
+      mngr.close()
+    except Exception as e:
+      if finished:  # else the error in flight is the one to tell
+        raise checkpoint.save_failed(out, e) from None
   return state, streams, timing(step)

@@ -46,8 +46,7 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
       raise ValueError(f"--still {still}: allowed are 0 <= T < {recorded * dt:g} s (the recorded analysis run)")
     seconds = still + dt
   steps = min(recorded, max(2, int(round(seconds / dt))))
-  stride = max(1, steps // frames)
-  idx = np.arange(0, steps, stride)
+  idx = np.unique(np.linspace(0, steps - 1, min(frames, steps)).round().astype(int))  # exactly `frames`, evenly
   phys = analysis.meta["physics"][0]
   radius, side = phys["body_diameter"] / 2, phys["arena_side"]
   plt = figures.plt()
@@ -91,7 +90,7 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
     out.parent.mkdir(parents=True, exist_ok=True)
     idx = np.array([int(round(still / dt))])
     draw(0)
-    fig.savefig(out, dpi=110)
+    results.atomic(out, lambda tmp: fig.savefig(tmp, dpi=110, format=out.suffix[1:]))
     plt.close(fig)
     return out
   out = pathlib.Path(out) if out else res.dir / "figures" / "chains.gif"
@@ -102,6 +101,7 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
           flush=True)
   from tqdm import tqdm
   with tqdm(total=len(idx), unit="frame", desc=f"animate: {out}", file=sys.stderr, disable=not progress) as bar:
-    anim.save(out, writer=animation.PillowWriter(fps=fps), dpi=GIF_DPI, progress_callback=lambda i, n: bar.update())
+    results.atomic(out, lambda tmp: anim.save(tmp, writer=animation.PillowWriter(fps=fps), dpi=GIF_DPI,
+                                              progress_callback=lambda i, n: bar.update()))
   plt.close(fig)
   return out

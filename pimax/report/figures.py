@@ -41,7 +41,8 @@ def _grid(n: int, w: float, h: float, rows_per=1, **kw):
 
 
 def _save(fig, path):
-  fig.savefig(path, dpi=110)
+  path = pathlib.Path(path)
+  results.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix[1:]))
   plt().close(fig)
 
 

@@ -373,11 +373,11 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   found = findings(res, inc)
   if up is not None and scr is not None:
     found += upscaling(up, scr)
-  (res.dir / "findings.json").write_text(json.dumps(found, indent=2))
+  results.atomic_text(res.dir / "findings.json", json.dumps(found, indent=2))
   extra = against_.markdown(res, base, compared, attained, geo, _fmt_p)
-  (res.dir / "report.md").write_text(_markdown(res, parts, found, made, bool(joined), extra))
+  results.atomic_text(res.dir / "report.md", _markdown(res, parts, found, made, bool(joined), extra))
   if compared or attained:
-    (res.dir / "against.json").write_text(json.dumps(dict(
+    results.atomic_text(res.dir / "against.json", json.dumps(dict(
         base=[str(a) for a in against], compared=compared, attainable=attained, geometry=geo), indent=2))
   return dict(figures=made, findings=found, against=compared, attainable=attained, geometry=geo)
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import pathlib
+import sys
 
 import numpy as np
 
@@ -41,10 +43,38 @@ def cohorts_of(exp: cfg.Experiment, meta: dict) -> tuple:
 # ------------------------------------------------------------------------------ config.json
 
 
+def atomic(path: pathlib.Path, write) -> None:
+  """``write(tmp)`` then rename onto ``path``: a file is whole or absent, never half written
+  (a full disk leaves the old file, or none, and the OSError names ``path``)."""
+  path = pathlib.Path(path)
+  tmp = path.with_name(f".{path.stem}.part{path.suffix}")  # the suffix kept: writers pick a format by it
+  try:
+    write(tmp)
+    os.replace(tmp, path)
+  except OSError as e:
+    try:
+      tmp.unlink(missing_ok=True)
+    except OSError:
+      pass
+    if e.filename is None or str(e.filename) == str(tmp):
+      raise OSError(e.errno, e.strerror, str(path)) from None
+    raise
+
+
+def atomic_text(path: pathlib.Path, text: str) -> None:
+  """``text`` as ``path``'s contents, written to a temporary name, synced and renamed into place."""
+  def write(tmp: pathlib.Path) -> None:
+    with open(tmp, "w") as f:
+      f.write(text)
+      f.flush()
+      os.fsync(f.fileno())
+  atomic(path, write)
+
+
 def write_config(out: pathlib.Path, data: dict) -> None:
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
-  (out / "config.json").write_text(cfg.dumps(data))
+  atomic_text(out / "config.json", cfg.dumps(data))
 
 
 def checkpoint_steps(out: pathlib.Path) -> list[int]:
@@ -66,7 +96,7 @@ def read_config(d: pathlib.Path) -> tuple[cfg.Experiment, dict]:
     raise NotResults(f"{d}: no config.json, not a results directory")
   try:
     meta = json.loads(f.read_text())
-  except json.JSONDecodeError as e:
+  except (json.JSONDecodeError, UnicodeDecodeError) as e:
     raise NotResults(f"{f}: not valid JSON ({e})")
   version = meta.get("schema_version")
   if version != cfg.SCHEMA_VERSION:
@@ -104,14 +134,29 @@ def write_timing(out: pathlib.Path, segment: dict) -> None:
   wall time, steps, compilation, simulator, threads, the machine. A segment is rewritten as it
   goes (at every checkpoint), so a killed run keeps what it had timed."""
   path = pathlib.Path(out) / "timing.json"
-  segments = json.loads(path.read_text())["segments"] if path.is_file() else []
+  try:
+    segments = (read_timing(out) or {}).get("segments", [])
+  except NotResults as e:  # timing is not results: say so once, set the bad file aside, go on
+    aside = path.with_name("timing.json.unreadable")
+    os.replace(path, aside)
+    print(f"pimax: warning: {e}; moved to {aside.name}, the earlier segments' timing is lost", file=sys.stderr)
+    segments = []
   segments = [s for s in segments if s.get("began") != segment["began"]] + [segment]
-  path.write_text(json.dumps(dict(wall_s=sum(s["wall_s"] for s in segments), segments=segments), indent=2))
+  atomic_text(path, json.dumps(dict(wall_s=sum(s["wall_s"] for s in segments), segments=segments), indent=2))
 
 
 def read_timing(d: pathlib.Path) -> dict | None:
+  """timing.json (None where there is none); an unreadable one is a `NotResults` naming it."""
   path = pathlib.Path(d) / "timing.json"
-  return json.loads(path.read_text()) if path.is_file() else None
+  if not path.is_file():
+    return None
+  try:
+    data = json.loads(path.read_text())
+  except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    raise NotResults(f"{path}: not valid JSON ({e})") from None
+  if not isinstance(data, dict) or not isinstance(data.get("segments"), list):
+    raise NotResults(f"{path}: not a timing record (no segments)")
+  return data
 
 
 def write_seed(out: pathlib.Path, seeded: dict) -> None:
@@ -120,7 +165,11 @@ def write_seed(out: pathlib.Path, seeded: dict) -> None:
   back: the parent's checkpoint may be gone by then)."""
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
-  np.savez_compressed(out / "seed.npz", **{f"{k}_{i}": v for i, d in seeded.items() for k, v in d.items()})
+
+  def write(tmp: pathlib.Path) -> None:
+    with open(tmp, "wb") as f:  # a file object: numpy appends no ".npz" to the name
+      np.savez_compressed(f, **{f"{k}_{i}": v for i, d in seeded.items() for k, v in d.items()})
+  atomic(out / "seed.npz", write)
 
 
 def read_seed(d: pathlib.Path) -> dict:

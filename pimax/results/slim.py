@@ -7,8 +7,8 @@ import pathlib
 
 import numpy as np
 
-from pimax.results.files import read_config
-from pimax.results.write import _atomic, _savez
+from pimax.results.files import atomic, atomic_text, read_config
+from pimax.results.write import _savez
 
 
 def _cut(f: pathlib.Path, cuts: dict, drop=()) -> None:
@@ -19,7 +19,7 @@ def _cut(f: pathlib.Path, cuts: dict, drop=()) -> None:
   for k, index in cuts.items():
     if k in arrays:
       arrays[k] = arrays[k][index]
-  _atomic(f, lambda path: _savez(path, arrays))
+  atomic(f, lambda path: _savez(path, arrays))
 
 
 def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectories: int | None = None,
@@ -69,5 +69,5 @@ def slim(d: pathlib.Path, keep_runs: int = 2, keep_steps: int = 6000, trajectori
     trimmed = list(dict.fromkeys(before.get("trimmed", []) + trimmed))
   info = dict(removed=removed, trimmed=trimmed,
               note="what is listed was removed or cut; every other file is as the run wrote it")
-  (d / "slim.json").write_text(json.dumps(info, indent=2))
+  atomic_text(d / "slim.json", json.dumps(info, indent=2))
   return info

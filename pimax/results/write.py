@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import os
 import pathlib
 
 import numpy as np
 
 from pimax import config as cfg
+from pimax.results.files import atomic
 
 SUMMARY = ("run", "cohort", "label", "robots", "control", "bins", "seed")
 METRICS = ("status", "failed_at", "intrinsic_pi_final", "intrinsic_pi_bound", "recorded_pi", "recorded_pi_mm",
@@ -65,7 +65,7 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
     if ys is not None:
       arrays.update(sensors=ys.sensors, actions=ys.actions, positions=ys.positions)
     if writer:
-      _atomic(out / f"cohort_{i}.npz", lambda path, arrays=arrays: _savez(path, arrays))
+      atomic(out / f"cohort_{i}.npz", lambda path, arrays=arrays: _savez(path, arrays))
     rows += [_row(exp, c, j, run, arr, plug, mm, null, mm_null, failed[j], seeded.get(i))
              for j, run in enumerate(c.runs)]
   if writer:
@@ -76,7 +76,7 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(sorted(rows, key=lambda r: r["run"]))
-    _atomic(out / "summary.csv", summary)  # last: a directory with summary.csv is complete
+    atomic(out / "summary.csv", summary)  # last: a directory with summary.csv is complete
   return rows
 
 
@@ -109,10 +109,3 @@ def _row(exp: cfg.Experiment, c, j: int, run: cfg.Run, arr: dict, plug, mm, null
 def _savez(path: pathlib.Path, arrays: dict) -> None:
   with open(path, "wb") as f:  # a file object: numpy appends no ".npz" to the name
     np.savez_compressed(f, **arrays)
-
-
-def _atomic(path: pathlib.Path, write) -> None:
-  """``write(tmp)`` then rename onto ``path``: a file is whole or absent, never half written."""
-  tmp = path.with_name(f".{path.name}.part")
-  write(tmp)
-  os.replace(tmp, path)

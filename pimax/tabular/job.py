@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from pimax import schedules
+from pimax.results.files import atomic, atomic_text
 from pimax.tabular import worlds as tabular
 
 
@@ -26,7 +27,7 @@ def run(out: pathlib.Path, world: str = "noisy_identity", n: int = 3, steps: int
   eta_fn = schedules.make(schedule, eta_min=eta_min, eta0=eta0, k0=k0)
   T = tabular.WORLDS[world](n, noise=noise, gain=gain)
   out.mkdir(parents=True, exist_ok=True)
-  (out / "config.json").write_text(json.dumps(config, indent=2))
+  atomic_text(out / "config.json", json.dumps(config, indent=2))
 
   t0 = time.perf_counter()
   fn = tabular.make_run(T, steps, log_every, eta_fn)
@@ -45,8 +46,12 @@ def run(out: pathlib.Path, world: str = "noisy_identity", n: int = 3, steps: int
       intrinsic_pi_final_mean=float(log["intrinsic_pi"][:, -1].mean()),
       wall_s=wall,
   )
-  (out / "summary.json").write_text(json.dumps(summary, indent=2))
-  np.savez(out / "pi.npz", step=x, true_pi=log["true_pi"], intrinsic_pi=log["intrinsic_pi"])
+  atomic_text(out / "summary.json", json.dumps(summary, indent=2))
+
+  def arrays(tmp):
+    with open(tmp, "wb") as f:
+      np.savez(f, step=x, true_pi=log["true_pi"], intrinsic_pi=log["intrinsic_pi"])
+  atomic(out / "pi.npz", arrays)
   _plot(out / "pi.png", x, log, best, config)
   print(f"wrote {out}/summary.json, pi.npz, pi.png ({wall:.1f} s)")
   return summary
@@ -65,5 +70,5 @@ def _plot(path, x, log, best, config):
   ax.set_ylabel("PI [bits]")
   ax.set_title(f"{config['world']} (n={config['n']}), {config['schedule']}, {config['seeds']} seeds")
   ax.legend(fontsize=8)
-  fig.savefig(path, dpi=120)
+  atomic(path, lambda tmp: fig.savefig(tmp, dpi=120, format=path.suffix[1:]))
   plt.close(fig)
