@@ -77,8 +77,19 @@ def file_error(e: OSError) -> str:
     where = next((p for p in [path, *path.parents] if p.exists()), None)
     if where is not None:
       text += f" ({shutil.disk_usage(where).free:,} bytes free on its file system)"
-    text += "; free some space, then `pimax resume` continues from the last finished checkpoint"
+    text += f"; free some space, then {_again(path)}"
   return text
+
+
+def _again(path: pathlib.Path) -> str:
+  """How to go on after a write failed at ``path``: resume the run it is in, if that run has a
+  finished checkpoint; else run the same command again."""
+  from pimax import results
+  run = next((p for p in [path, *path.parents] if (p / "config.json").is_file()), None)
+  have = results.checkpoint_steps(run) if run is not None else []
+  if have:
+    return f"`{_prog()} resume {run}` continues from step {have[-1]:,}"
+  return "run the same command again"
 
 
 def _dispatch(args) -> int:
@@ -110,8 +121,8 @@ def _run(args) -> int:
   check_out(out, exp)
   config.check_memory(exp)
   if exp.checkpoint_every > exp.steps:
-    print(f"pimax: note: checkpoint_every={exp.checkpoint_every:,} > steps={exp.steps:,}: the one checkpoint is "
-          f"at the end, so an interrupted run starts again from step 0", file=sys.stderr)
+    print(f"pimax: one checkpoint, at the end (checkpoint_every={exp.checkpoint_every:,} is more than "
+          f"steps={exp.steps:,})", file=sys.stderr)
   with writing(out, create=True):
     check_out(out, exp, locked=True)  # again, now that no other writer can change it
     _cpu_devices(exp, args.threads)

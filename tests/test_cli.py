@@ -228,7 +228,7 @@ def test_the_default_config_at_smoke_size_through_the_cli(tmp_path):
   log = proc.stdout
   assert "1-2" in log and "3-6" in log and "standard deviation over seeds" in log
   assert f"next: pimax analyze {out}, then pimax report {out}" in log  # analyze first, as the README says
-  assert "note: checkpoint_every=10,000 > steps=200: the one checkpoint is at the end" in proc.stderr
+  assert "pimax: one checkpoint, at the end (checkpoint_every=10,000 is more than steps=200)" in proc.stderr
   assert "default: writing the results (final arrays, recorded PI and its null, files, figure)" in proc.stderr
   rows = (out / "summary.csv").read_text().splitlines()
   assert len(rows) == 3 and rows[0].startswith("run,cohort,label,robots,control,bins,seed,status")

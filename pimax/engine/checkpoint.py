@@ -41,6 +41,7 @@ class NoCheckpoint(ValueError):
 def manager(out: pathlib.Path, keep: int = 3, keep_period: int = 0) -> ocp.CheckpointManager:
   """keep: the newest checkpoints kept (0: all); keep_period: also keep every checkpoint whose
   step is a multiple of it (0: none), e.g. the branch points of an incremental study."""
+  _quiet_orphaned_io()
   opts = ocp.CheckpointManagerOptions(max_to_keep=keep or None, keep_period=keep_period or None, create=True,
                                       enable_async_checkpointing=True, cleanup_tmp_directories=True)
   return ocp.CheckpointManager((pathlib.Path(out) / "checkpoints").absolute(), options=opts)
@@ -129,7 +130,7 @@ def _read(out: pathlib.Path, step: int, template) -> dict:
       restored = mngr.restore(step, args=ocp.args.StandardRestore(template(meta)))
       saved_digest = (mngr.metadata(step).custom_metadata or {}).get(DIGEST)
   except Exception as e:  # orbax and tensorstore raise many kinds for a missing or broken file
-    _quiet_orphaned_reads()
+    _quiet_orphaned_io()
     first = str(e).strip().splitlines()[0] if str(e).strip() else ""
     raise Damaged(f"unreadable ({type(e).__name__}{': ' + first[:120] if first else ''})") from None
   if saved_digest is None:
@@ -142,10 +143,11 @@ def _read(out: pathlib.Path, step: int, template) -> dict:
   return restored
 
 
-def _quiet_orphaned_reads() -> None:
-  """After a failed restore, orbax's event loop is closed while TensorStore still completes the
-  other reads: each then reports 'Event loop is closed' through sys.unraisablehook, a traceback
-  apiece. Those (and only those) are dropped from now on; the failure itself is said in one line."""
+def _quiet_orphaned_io() -> None:
+  """After a failed save or restore (a full disk, a damaged file), orbax's event loop is closed
+  while TensorStore still completes the other writes or reads: each then reports 'Event loop is
+  closed' through sys.unraisablehook, a traceback apiece. Those (and only those) are dropped in
+  this process; the failure itself is said in one line."""
   default = sys.unraisablehook
   if getattr(default, "pimax_quiet", False):
     return
