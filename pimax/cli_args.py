@@ -130,8 +130,10 @@ def _results_commands(sub, fmt) -> None:
                    help="the results directory whose config.json describes the cohort files")
   opt.add_argument("--out", type=pathlib.Path, default=None, help="where optimum.csv and the figures go (default: DIR/optimum)")
   opt.add_argument("--starts", type=int, default=64, help="random starts per controller")
-  opt.add_argument("--max-steps", type=int, default=5000, help="natural-gradient steps at most")
-  opt.add_argument("--tol", type=float, default=1e-6, help="stop once no start's J moved more (bits) in 50 steps")
+  opt.add_argument("--max-steps", type=int, default=100_000,
+                   help="natural-gradient steps at most per start (a safety cap: converged_share says how many converged)")
+  opt.add_argument("--tol", type=float, default=1e-5,
+                   help="a start has converged once its natural-gradient residual max|alpha (F - <alpha,F>)| is below this")
   opt.add_argument("--quiet", action="store_true", help="no progress bar")
 
   tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)

@@ -3,14 +3,24 @@
 J(alpha) = I(S';S) at p = pi(alpha, delta), the stationary distribution of the model chain
 (`rule.j_of`). For every controller, its final delta is held fixed and J is maximised over its
 own policy family by exact natural-gradient ascent (`rule.exact_gradient`, the replicator step
-of the rule, `rule.replicator`) from K random starts at once (vmapped, float32), until J moves
-less than ``tol`` in ``check_every`` steps for every start, or ``max_steps``:
+of the rule, `rule.replicator`) from K random starts at once (vmapped, float32). Each start is
+ascended until it converges, tracked per start: its natural-gradient residual
+max |alpha (F - <alpha, F>)| (the replicator's own direction, which vanishes at a maximum on the
+simplex's boundary as inside it, where the tangent gradient does not) falls below ``tol``; a
+converged start is held there while the others go on. ``max_steps`` is a safety cap only; the
+share of starts that converged before it is reported.
 
   j_learned             J of the learned policy on its own model
   j_best                the best J found (over the K starts and an ascent from the learned policy)
   ratio_q10/q50/q90     quantiles over the starts of (the local maximum each reached / j_best)
   share_within_1pct     the share of starts that ended within 1 % of j_best
-  distinct_maxima       how many different values the starts ended at (to 1e-3 relative)
+  converged_share       the share of starts whose residual fell below ``tol`` before ``max_steps``
+  distinct_maxima       how many maxima the converged starts found: clusters of their endpoints in
+                        policy space, single linkage at `CLUSTER_TV` of the distance
+                        d(a, b) = sum_s (pi_a(s) + pi_b(s)) / 2 * TV(a(.|s), b(.|s)) (the total
+                        variation per state, weighted by how often each policy's chain visits it,
+                        so that states neither visits do not count). Not by J: symmetric maxima
+                        (a policy and its mirror image) have one J and are distinct maxima.
   low_visit_mass        the stationary mass pi(s) alpha(a|s) the best policy puts on (s, a) rows of
                         delta visited fewer than 1 000 times: the maximum is attainable on the
                         *model*, which is not the world, and this says how far to trust it
@@ -42,8 +52,10 @@ import numpy as np
 from pimax import results
 
 LOW_VISITS = 1000
+CLUSTER_TV = 0.01  # endpoints closer than this (weighted total variation) are one maximum
 COLUMNS = ("cohort", "label", "control", "bins", "run", "seed", "controller", "family", "starts", "steps", "j_learned",
-           "j_best", "ratio_q10", "ratio_q50", "ratio_q90", "share_within_1pct", "distinct_maxima", "low_visit_mass")
+           "j_best", "ratio_q10", "ratio_q50", "ratio_q90", "share_within_1pct", "converged_share", "distinct_maxima",
+           "low_visit_mass")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,47 +118,81 @@ def load(paths: list[pathlib.Path], like: pathlib.Path | None = None) -> tuple[p
 # ------------------------------------------------------------------------------ the ascent
 
 
-def _ascent(j_and_step, params, tol: float, check_every: int, max_steps: int):
-  """Runs ``step`` on the batch ``params`` until every J moved < tol over check_every steps."""
+def residual(alpha, f, floor):
+  """max |alpha (F - <alpha, F>)| over a policy's rows: the natural-gradient (replicator)
+  direction, zero at any maximum on the simplex, its boundary included. The ascent holds each
+  entry >= ``floor``: an entry at the floor whose F is below the mean of its row's free entries
+  is at its bound (it would go lower) and drops out, and the mean is taken over the free
+  entries (the Karush-Kuhn-Tucker conditions of the floored simplex: the free entries of a row
+  have one F, the bound ones a lower F)."""
+  import jax.numpy as jnp
+  low = alpha <= floor * (1 + 1e-3)
+  free = lambda x: jnp.where(low, 0.0, x)
+  mean = jnp.sum(free(alpha * f), -1, keepdims=True) / jnp.maximum(jnp.sum(free(alpha), -1, keepdims=True), floor)
+  gap = f - mean
+  at_bound = low & (gap <= 0)
+  return jnp.max(jnp.where(at_bound, 0.0, jnp.abs(alpha * gap)))
+
+
+def _ascent(family, params, tol: float, check_every: int, max_steps: int, floor: float):
+  """Ascends each of the batch ``params`` until its residual < tol (tested every check_every
+  steps; a converged start is held), or max_steps. Returns (endpoints, their J, steps taken per
+  start, converged per start)."""
   import jax
   import jax.numpy as jnp
-  j_of, step = j_and_step
-
-  def chunk(ps):
-    return jax.lax.fori_loop(0, check_every, lambda _, q: step(q), ps)
+  j_of, grad_of, step = family
+  res = lambda ps: jax.vmap(residual, in_axes=(0, 0, None))(ps, jax.vmap(grad_of)(ps), floor)
 
   def cond(c):
-    ps, j, moved, k = c
-    return (moved >= tol) & (k < max_steps)
+    _, done, _, k = c
+    return jnp.any(~done) & (k < max_steps)
 
   def body(c):
-    ps, j, _, k = c
-    ps = chunk(ps)
-    j_new = j_of(ps)
-    return ps, j_new, jnp.max(jnp.abs(j_new - j)), k + check_every
+    ps, done, taken, k = c
+    moved = jax.lax.fori_loop(0, check_every, lambda _, q: jax.vmap(step)(q), ps)
+    keep = done.reshape(done.shape + (1,) * (ps.ndim - 1))
+    ps = jnp.where(keep, ps, moved)
+    taken = jnp.where(done, taken, k + check_every)
+    return ps, done | (res(ps) < tol), taken, k + check_every
 
-  j0 = j_of(params)
-  ps, j, _, k = jax.lax.while_loop(cond, body, (params, j0, jnp.float32(jnp.inf), 0))
-  return ps, j, k
+  done0 = res(params) < tol
+  ps, done, taken, _ = jax.lax.while_loop(cond, body, (params, done0, jnp.zeros(done0.shape, jnp.int32), 0))
+  return ps, jax.vmap(j_of)(ps), taken, done
 
 
 def _full_family(delta, eta, floor):
-  """(J of a batch of policies (K, S, A) on one model, one natural-gradient step of each)."""
-  import jax
+  """(J of a policy (S, A) on one model, its gradient F = dJ/dalpha, one natural-gradient step)."""
   from pimax import rule
-  j = jax.vmap(lambda a: rule.j_of(delta, a))
-  step = jax.vmap(lambda a: rule.replicator(a, rule.exact_gradient(delta, a), eta, floor))
-  return j, step
+  grad = lambda a: rule.exact_gradient(delta, a)
+  return (lambda a: rule.j_of(delta, a)), grad, (lambda a: rule.replicator(a, grad(a), eta, floor))
 
 
 def _split_family(delta, eta, floor):
-  """The same for factor pairs (K, 2, b, b): alpha = combined_policy(alpha_l, alpha_r)."""
+  """The same for a factor pair (2, b, b): alpha = combined_policy(alpha_l, alpha_r), each
+  factor stepped by its own gradient."""
   import jax
   from pimax import maps, rule
   jf = lambda lr: rule.j_of(delta, maps.combined_policy(lr[0], lr[1]))
   grad = jax.grad(jf)
-  step1 = lambda lr: jax.vmap(rule.replicator, in_axes=(0, 0, None, None))(lr, grad(lr), eta, floor)
-  return jax.vmap(jf), jax.vmap(step1)
+  return jf, grad, (lambda lr: jax.vmap(rule.replicator, in_axes=(0, 0, None, None))(lr, grad(lr), eta, floor))
+
+
+def policy_distance(a: np.ndarray, b: np.ndarray, pi_a: np.ndarray, pi_b: np.ndarray) -> float:
+  """sum_s (pi_a(s) + pi_b(s)) / 2 * TV(a(.|s), b(.|s)) of two policies (S, A)."""
+  return float(np.sum((pi_a + pi_b) / 2 * 0.5 * np.abs(a - b).sum(-1)))
+
+
+def count_maxima(alphas: np.ndarray, pis: np.ndarray, converged: np.ndarray, threshold: float = CLUSTER_TV) -> int:
+  """Clusters (single linkage at ``threshold`` of `policy_distance`) of the converged endpoints
+  ``alphas`` (K, S, A) with their stationary distributions ``pis`` (K, S)."""
+  from scipy.cluster.hierarchy import fcluster, linkage
+  idx = np.flatnonzero(converged)
+  if len(idx) <= 1:
+    return len(idx)
+  a, p = np.asarray(alphas, np.float64)[idx], np.asarray(pis, np.float64)[idx]
+  n = len(idx)
+  condensed = np.array([policy_distance(a[i], a[j], p[i], p[j]) for i in range(n) for j in range(i + 1, n)])
+  return int(fcluster(linkage(condensed, "single"), threshold, "distance").max())
 
 
 def _dirichlet(rng, shape) -> np.ndarray:
@@ -154,15 +200,15 @@ def _dirichlet(rng, shape) -> np.ndarray:
   return (x / x.sum(-1, keepdims=True)).astype(np.float32)
 
 
-def _summary(j_ends: np.ndarray, best: float) -> dict:
+def _summary(j_ends: np.ndarray, best: float, converged: np.ndarray, maxima: int) -> dict:
   ratio = j_ends / best if best > 0 else np.full_like(j_ends, np.nan)
   q10, q50, q90 = np.quantile(ratio, [0.1, 0.5, 0.9])
-  distinct = len(np.unique(np.round(j_ends / max(best, 1e-12), 3)))
   return dict(ratio_q10=float(q10), ratio_q50=float(q50), ratio_q90=float(q90),
-              share_within_1pct=float(np.mean(j_ends >= 0.99 * best)), distinct_maxima=distinct)
+              share_within_1pct=float(np.mean(j_ends >= 0.99 * best)),
+              converged_share=float(np.mean(converged)), distinct_maxima=maxima)
 
 
-def optimise(models: list[Models], starts: int = 64, tol: float = 1e-6, max_steps: int = 5000, check_every: int = 50,
+def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_steps: int = 100_000, check_every: int = 50,
              eta: float = 1.0, floor: float = 1e-6, seed: int = 0, quiet: bool = False) -> list[dict]:
   """The rows of optimum.csv (module docstring), one per controller and family; each also holds
   ``ratios``, every start's (local maximum / j_best), for the figures and optimum_starts.npz."""
@@ -171,10 +217,11 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-6, max_step
   from pimax import maps, rule
   from tqdm import tqdm
 
-  full = jax.jit(lambda d, a: _ascent(_full_family(d, eta, floor), a, tol, check_every, max_steps))
-  split = jax.jit(lambda d, lr: _ascent(_split_family(d, eta, floor), lr, tol, check_every, max_steps))
+  full = jax.jit(lambda d, a: _ascent(_full_family(d, eta, floor), a, tol, check_every, max_steps, floor))
+  split = jax.jit(lambda d, lr: _ascent(_split_family(d, eta, floor), lr, tol, check_every, max_steps, floor))
   j_one = jax.jit(rule.j_of)
   product = jax.jit(jax.vmap(lambda lr: maps.combined_policy(lr[0], lr[1])))
+  pis = jax.jit(jax.vmap(lambda a, d: rule.stationary(rule.transition(a, d)), in_axes=(0, None)))
   todo = [(m, j, c) for m in models for j in range(len(m.runs)) for c in range(m.alpha.shape[1])]
   rows = []
   for m, j, c in tqdm(todo, desc="optimum: controllers", disable=quiet, unit="ctrl"):
@@ -191,25 +238,29 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-6, max_step
       pi = np.asarray(rule.stationary(rule.transition(alpha, delta)))
       return float((pi[:, None] * np.asarray(alpha))[low].sum())
 
-    ends, j_ends, k = full(delta, jnp.asarray(_dirichlet(rng, (starts, s_n, a_n))))
-    from_learned, j_from_learned, _ = full(delta, learned[None])
+    maxima = lambda alphas, ok: count_maxima(np.asarray(alphas), np.asarray(pis(alphas, delta)), np.asarray(ok))
+    ends, j_ends, k, ok = full(delta, jnp.asarray(_dirichlet(rng, (starts, s_n, a_n))))
+    from_learned, j_from_learned, _, _ = full(delta, learned[None])
     j_ends = np.asarray(j_ends, np.float64)
     all_j = np.concatenate([j_ends, np.asarray(j_from_learned, np.float64)])
     best_i = int(np.argmax(all_j))
     best_alpha = ends[best_i] if best_i < starts else from_learned[0]
     best = float(all_j[best_i])
-    rows.append(dict(base, family="full", steps=int(k), j_best=best, **_summary(j_ends, best),
+    rows.append(dict(base, family="full", steps=int(np.max(k)), j_best=best,
+                     **_summary(j_ends, best, np.asarray(ok), maxima(ends, ok)),
                      low_visit_mass=low_mass(best_alpha), ratios=j_ends / best))
     if spec.control == "combined":
       b = spec.bins
       lr0 = jnp.asarray(_dirichlet(rng, (starts, 2, b, b)))
-      lr, j_split, ks = split(delta, lr0)
-      pf, j_pf, kf = full(delta, product(lr0))
+      lr, j_split, ks, ok_s = split(delta, lr0)
+      pf, j_pf, kf, ok_f = full(delta, product(lr0))
       j_split, j_pf = np.asarray(j_split, np.float64), np.asarray(j_pf, np.float64)
       best_pair = max(best, float(j_split.max()), float(j_pf.max()))
-      for fam, js, kk, alphas in (("split-subfamily", j_split, ks, product(lr)), ("full-from-product", j_pf, kf, pf)):
+      for fam, js, kk, alphas, oks in (("split-subfamily", j_split, ks, product(lr), ok_s),
+                                       ("full-from-product", j_pf, kf, pf, ok_f)):
         i = int(np.argmax(js))
-        rows.append(dict(base, family=fam, steps=int(kk), j_best=best_pair, **_summary(js, best_pair),
+        rows.append(dict(base, family=fam, steps=int(np.max(kk)), j_best=best_pair,
+                         **_summary(js, best_pair, np.asarray(oks), maxima(alphas, oks)),
                          low_visit_mass=low_mass(alphas[i]), ratios=js / best_pair))
   return rows
 

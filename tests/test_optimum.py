@@ -50,6 +50,51 @@ def test_a_combined_controller_is_ascended_over_its_split_subfamily_too():
   assert max(rows[1]["ratios"]) == pytest.approx(1.0, abs=2e-4)  # the subfamily reaches it itself
 
 
+def _ends(delta, starts: int, seed: int = 0):
+  """Endpoints, their J, and whether each converged, of the full family's ascent from random starts."""
+  import jax
+  import jax.numpy as jnp
+  from pimax import rule
+  n_s, n_a = delta.shape[:2]
+  a0 = jnp.asarray(optimum._dirichlet(np.random.default_rng(seed), (starts, n_s, n_a)))
+  ends, j, _, ok = jax.jit(lambda a: optimum._ascent(optimum._full_family(jnp.asarray(delta), 1.0, 1e-6), a, 1e-5, 50,
+                                                      20_000, 1e-6))(a0)
+  pis = jax.vmap(lambda a: rule.stationary(rule.transition(a, jnp.asarray(delta))))(ends)
+  return np.asarray(ends), np.asarray(j), np.asarray(pis), np.asarray(ok)
+
+
+@pytest.mark.parametrize("n,maxima", [(2, 2), (3, 6)])
+def test_maxima_are_counted_as_clusters_of_converged_endpoints(n, maxima):
+  """A noisy identity world's maxima are its n! permutation policies, one J apiece: counted in
+  policy space they are n! maxima (J alone would merge them into one)."""
+  delta = tabular.noisy_identity(n, 0.1).astype(np.float32)
+  ends, j, pis, ok = _ends(delta, 48)
+  assert ok.all()
+  top = j >= 0.999 * j.max()
+  assert optimum.count_maxima(ends[top], pis[top], ok[top]) == maxima
+  assert len(np.unique(np.round(j[top] / j.max(), 3))) == 1  # what counting J values saw
+  perms = {tuple(e.argmax(-1)) for e in ends[top]}
+  assert len(perms) == maxima and all(len(set(p)) == n for p in perms)  # each a permutation
+  assert optimum.count_maxima(ends, pis, np.zeros(len(ends), bool)) == 0  # unconverged ones count for none
+
+
+def test_the_distance_weighs_states_by_how_often_the_chains_visit_them():
+  a = np.array([[0.9, 0.1], [0.5, 0.5]])
+  b = np.array([[0.9, 0.1], [0.0, 1.0]])  # differs only in state 1
+  assert optimum.policy_distance(a, b, np.array([1.0, 0.0]), np.array([1.0, 0.0])) == 0.0
+  assert optimum.policy_distance(a, b, np.array([0.5, 0.5]), np.array([0.5, 0.5])) == pytest.approx(0.25)
+  assert optimum.count_maxima(np.stack([a, b]), np.array([[1.0, 0], [1.0, 0]]), np.ones(2, bool)) == 1
+
+
+def test_the_residual_vanishes_at_a_vertex_and_not_before():
+  import jax.numpy as jnp
+  f = jnp.asarray([[0.04, -1.23], [-1.23, 0.04]])
+  vertex = jnp.asarray([[1 - 1e-6, 1e-6], [1e-6, 1 - 1e-6]])
+  assert float(optimum.residual(vertex, f, 1e-6)) == 0.0  # at the floor and wanting lower: at its bound
+  inside = jnp.asarray([[0.9, 0.1], [0.1, 0.9]])
+  assert float(optimum.residual(inside, f, 1e-6)) == pytest.approx(0.9 * 0.1 * 1.27, rel=1e-5)
+
+
 @pytest.mark.slow  # a toy run (compiled) and the command in a subprocess
 def test_the_command_on_a_directory_a_checkpoint_and_a_recovered_file(toy, tmp_path):
   _, out = toy
