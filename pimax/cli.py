@@ -225,8 +225,6 @@ def _join(args) -> int:
   seeds = ", ".join(f"{p['dir']} ({len(p['seeds'])})" for p in res.meta["joined"])
   print(f"joined {len(res.rows)} runs from {seeds} -> {out}: summary.csv, cohort_*.npz, config.json, timing.json"
         f"{', analysis/' if (out / 'analysis').is_dir() else ''}, report.md ({len(made['figures'])} figures)")
-  if res.simulator == "mjx":
-    print("note: MJX runs depend on the batch they shared: compare a join by distribution over seeds", file=sys.stderr)
   results.read_config(out)
   return 0
 

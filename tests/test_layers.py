@@ -60,8 +60,8 @@ def test_no_import_cycle():
 
 def test_results_is_a_leaf_and_the_report_does_not_reach_the_engine():
   graph = _graph()
-  leaf = {"pimax", "pimax.config", "pimax.config.names", "pimax.config.schema", "pimax.config.checks", "pimax.chain",
-          "pimax.chain.params"}
+  leaf = {"pimax", "pimax.config", "pimax.config.names", "pimax.config.schema", "pimax.config.checks",
+          "pimax.config.limits", "pimax.chain", "pimax.chain.params"}
   assert {d for d in _reaches(graph, "pimax.results") if not d.startswith("pimax.results.")} <= leaf
   assert "pimax.results.files" in _reaches(graph, "pimax.results")
   for m in ("pimax.report.report", "pimax.report.figures", "pimax.report.animate", "pimax.report.stats"):

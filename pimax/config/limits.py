@@ -38,12 +38,12 @@ def check_world(exp) -> None:
 def state_bytes(exp) -> int:
   """About how many bytes one copy of the experiment's state and logs takes (the arrays that
   grow with `steps`: the logs, the analysis streams, the recorded window; and the learners)."""
-  from pimax.config.schema import controllers, sensor_states
   m = exp.metrics
   logs, windows = exp.steps // m.log_every, exp.steps // m.coverage_window
   total = 0
   for run in exp.runs():
-    c, s = controllers(run.robots, run.control), sensor_states(run.control, run.bins)
+    split = run.control == "split"  # a controller per wheel, of `bins` states; or per robot, of bins^2
+    c, s = (2 * run.robots, run.bins) if split else (run.robots, run.bins ** 2)
     total += 4 * (logs * (2 * c + 1) + windows) + 2 * run.robots * m.record_window
     total += 4 * c * s * s * (2 * s + 2) + 8 * (m.traj_head + m.traj_tail)  # learners; the two paths
     if m.streams:

@@ -164,8 +164,11 @@ def geometry(res: results.Results, opt: list[dict] | None = None) -> list[dict]:
     f, s = np.array([full[k] for k in runs]), np.array([split[k] for k in runs])
     df, ds = (np.array([v[k] for k in runs]) for v in (_per_run(opt, label, "full-from-product", "distinct_maxima"),
                                                          _per_run(opt, label, "split-subfamily", "distinct_maxima")))
+    # optimum.csv from before converged_share counted distinct endpoint values, not maxima
+    counted = ("distinct maxima (clusters of converged endpoints in policy space)"
+               if all("converged_share" in r for r in opt) else "distinct endpoint values (to 1e-3 of the best)")
     for what, x, y, alt, text in (("lower", f, s, "less", "ends in lower local maxima (local maximum / best)"),
-                                  ("more", df, ds, "greater", "ends in more distinct maxima (to 1e-3 of the best)")):
+                                  ("more", df, ds, "greater", f"ends in more {counted}")):
       p = _wilcoxon(x, y, alt)
       opposite = _wilcoxon(x, y, "greater" if alt == "less" else "less")
       out.append(dict(label=label, hypothesis=what, finding=f"G: on {label}'s own models the full family {text} "

@@ -164,9 +164,6 @@ def join_seeds(dirs: list[pathlib.Path], out: pathlib.Path) -> Results:
   records = _cohort_records(exp)
   meta = dict(parts[0].meta, experiment=exp.to_dict(), cohorts=records,
               joined=[dict(dir=str(p.dir), seeds=list(_seeds(p.exp))) for p in parts])
-  if parts[0].simulator == "mjx":
-    meta["joined_note"] = ("MJX: each part's numbers depend on the batch it ran in (its layout); compare by "
-                           "distribution over seeds")
   write_config(out, meta)
   _write_timing(out, parts)
   _write_arrays(out, records, src, parts)
