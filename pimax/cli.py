@@ -252,9 +252,11 @@ def _optimum(args) -> int:
   _at_least(("--starts", args.starts, 1), ("--max-steps", args.max_steps, 1))
   if args.tol <= 0:
     raise CliError(f"--tol {args.tol}: must be > 0")
+  if args.eta <= 0:
+    raise CliError(f"--eta {args.eta}: must be > 0")
   from pimax import optimum
   out = optimum.run(args.paths, args.out, args.like, quiet=args.quiet, starts=args.starts, max_steps=args.max_steps,
-                    tol=args.tol, command=" ".join(["pimax", *map(shlex.quote, map(str, args.argv))]))
+                    tol=args.tol, eta=args.eta, command=" ".join(["pimax", *map(shlex.quote, map(str, args.argv))]))
   print(f"wrote {out}/optimum.csv, optimum.json, optimum_starts.npz and figures")
   return 0
 

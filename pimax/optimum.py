@@ -8,7 +8,10 @@ ascended until it converges, tracked per start: its natural-gradient residual
 max |alpha (F - <alpha, F>)| (the replicator's own direction, which vanishes at a maximum on the
 simplex's boundary as inside it, where the tangent gradient does not) falls below ``tol``; a
 converged start is held there while the others go on. ``max_steps`` is a safety cap only; the
-share of starts that converged before it is reported.
+share of starts that converged before it is reported. The step is ``eta`` = 4 (the rule's
+replicator form, clamped to the floored simplex): on one of results/paper's 3-3 controllers it
+converged every start of both full-family ascents within 1.8·10⁴ steps, where eta = 1 converged
+25 % and 56 % of them in 2·10⁴, at the same best J (16 starts; benchmarks/NOTES.md).
 
   j_learned             J of the learned policy on its own model
   j_best                the best J found (over the K starts and an ascent from the learned policy)
@@ -209,7 +212,7 @@ def _summary(j_ends: np.ndarray, best: float, converged: np.ndarray, maxima: int
 
 
 def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_steps: int = 100_000, check_every: int = 50,
-             eta: float = 1.0, floor: float = 1e-6, seed: int = 0, quiet: bool = False) -> list[dict]:
+             eta: float = 4.0, floor: float = 1e-6, seed: int = 0, quiet: bool = False) -> list[dict]:
   """The rows of optimum.csv (module docstring), one per controller and family; each also holds
   ``ratios``, every start's (local maximum / j_best), for the figures and optimum_starts.npz."""
   import jax
