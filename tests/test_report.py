@@ -434,7 +434,7 @@ def _optimum_dir(res, full_ratio, split_ratio, full_distinct=5, split_distinct=5
         rows.append(dict(cohort=c.spec.index, label=c.label, control=c.spec.control, bins=c.spec.bins, run=r["run"],
                          seed=r["seed"], controller=0, family=fam, starts=4, steps=10, j_learned=j_learned, j_best=1.0,
                          ratio_q10=ratio, ratio_q50=ratio, ratio_q90=ratio, share_within_1pct=0.25,
-                         distinct_maxima=distinct, low_visit_mass=0.0))
+                         converged_share=1.0, distinct_maxima=distinct, low_visit_mass=0.0))
         starts[f"{c.label}|{fam}|{r['run']}|0"] = ratios
   with open(out / "optimum.csv", "w", newline="") as f:
     w = csv.DictWriter(f, fieldnames=optimum.COLUMNS)
