@@ -18,6 +18,7 @@ and falls back to the newest good step. A step saved before digests were recorde
 from __future__ import annotations
 
 import hashlib
+import os
 import pathlib
 import shutil
 import sys
@@ -87,7 +88,6 @@ def save_failed(out: pathlib.Path, e: BaseException) -> SaveFailed:
   """The one line for a failed save: why (the OSError's words where one is in the chain), the
   free space, and the last finished checkpoint, which a resume continues from."""
   import errno
-  import os
   reason, x = None, e
   while x is not None and reason is None:
     if isinstance(x, OSError) and x.errno:
@@ -145,15 +145,19 @@ def _read(out: pathlib.Path, step: int, template) -> dict:
 
 def _quiet_orphaned_io() -> None:
   """After a failed save or restore (a full disk, a damaged file), orbax's event loop is closed
-  while TensorStore still completes the other writes or reads: each then reports 'Event loop is
-  closed' through sys.unraisablehook, a traceback apiece. Those (and only those) are dropped in
-  this process; the failure itself is said in one line."""
+  while TensorStore still completes the other writes or reads: each then reports through
+  sys.unraisablehook, a traceback apiece ('Event loop is closed', or the error of an orbax read
+  coroutine that nobody awaits any more). Those (and only those) are dropped in this process; the
+  failure itself is said in one line."""
   default = sys.unraisablehook
   if getattr(default, "pimax_quiet", False):
     return
 
   def hook(u) -> None:
     if isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed":
+      return
+    code = getattr(u.object, "cr_code", None)  # an orbax coroutine left behind by the failed operation
+    if code is not None and f"{os.sep}orbax{os.sep}" in code.co_filename:
       return
     default(u)
   hook.pimax_quiet = True  # type: ignore[attr-defined]
