@@ -3,7 +3,6 @@ predictive information of their own sensors (Zahedi, Ay & Der 2010). See docs/me
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import json
 import os
@@ -209,14 +208,14 @@ def _slim(args) -> int:
 
 
 def _join(args) -> int:
-  from pimax import results
   from pimax.results import lock, union
   out = args.out
-  if out.is_file() or (out.is_dir() and any(p.name not in lock.OURS for p in out.iterdir())):
+  if out.is_file() or (out.is_dir() and not lock.empty(out)):
     raise CliError(f"--out {out}: not an empty directory; the join goes into a new one")
-  union.check_parts(union.load_parts(args.parts, out))  # refused before --out is made
+  parts = union.load_parts(args.parts, out)
+  union.check_parts(parts)  # refused before --out is made
   with writing(out, create=True):
-    res = union.join_seeds(args.parts, out)
+    res = union.join_seeds(parts, out)
     from pimax.report import figures, report
     figures.intrinsic_pi(out / "intrinsic_pi.png", [c.spec for c in res.cohorts],
                          [c.arrays()["intrinsic_pi"] for c in res.cohorts], res.exp.metrics.log_every, res.control_dt,
@@ -225,7 +224,6 @@ def _join(args) -> int:
   seeds = ", ".join(f"{p['dir']} ({len(p['seeds'])})" for p in res.meta["joined"])
   print(f"joined {len(res.rows)} runs from {seeds} -> {out}: summary.csv, cohort_*.npz, config.json, timing.json"
         f"{', analysis/' if (out / 'analysis').is_dir() else ''}, report.md ({len(made['figures'])} figures)")
-  results.read_config(out)
   return 0
 
 
@@ -311,7 +309,7 @@ def check_out(out: pathlib.Path, exp, locked: bool = False) -> None:
       raise CliError(f"--out {out}: {p} is a file, not a directory")
   from pimax import results
   from pimax.results import lock
-  if not out.is_dir() or not any(p.name not in lock.OURS for p in out.iterdir()):
+  if not out.is_dir() or lock.empty(out):
     return
   if not locked:
     lock.check_free(out)  # a directory being written: say by whom, before what it holds

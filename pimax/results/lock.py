@@ -37,6 +37,11 @@ class Unwritable(NotResults):
   """The directory cannot be created or written."""
 
 
+def empty(d: pathlib.Path) -> bool:
+  """Whether directory ``d`` holds nothing but the lock's own files."""
+  return not any(p.name not in OURS for p in pathlib.Path(d).iterdir())
+
+
 def _holder(d: pathlib.Path) -> str:
   try:
     pid = (d / PID).read_text().strip()

@@ -153,11 +153,10 @@ def load_parts(dirs: list[pathlib.Path], out: pathlib.Path) -> list[Results]:
   return [load(d) for d in dirs]
 
 
-def join_seeds(dirs: list[pathlib.Path], out: pathlib.Path) -> Results:
-  """Writes the join of ``dirs`` (finished results directories) into ``out`` (module
-  docstring) and returns it as read back; the analysis runs too where every part has one."""
+def join_seeds(parts: list[Results], out: pathlib.Path) -> Results:
+  """Writes the join of ``parts`` (`load_parts`: finished results directories) into ``out``
+  (module docstring) and returns it as read back; the analysis runs too where every part has one."""
   out = pathlib.Path(out)
-  parts = load_parts(dirs, out)
   check_parts(parts)
   exp = _joined_experiment(parts)
   src = _sources(exp, parts)
@@ -169,6 +168,6 @@ def join_seeds(dirs: list[pathlib.Path], out: pathlib.Path) -> Results:
   _write_arrays(out, records, src, parts)
   analyses = [p.analysis() for p in parts]
   if all(a is not None for a in analyses):
-    join_seeds([a.dir for a in analyses], out / "analysis")
+    join_seeds(analyses, out / "analysis")
   _write_summary(out, records, src, parts)
   return load(out)
