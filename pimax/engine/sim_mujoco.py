@@ -43,7 +43,8 @@ from pimax.engine.simulator import BLOWUP_QVEL, StepOut
 
 @dataclasses.dataclass(frozen=True)
 class Views:
-  """One Batch and the live arrays a control step reads and writes (bound once)."""
+  """One Batch, the live arrays a control step reads and writes (bound once), and the index maps
+  and scratch buffers that keep a control step's host work to a few whole-array NumPy calls."""
 
   batch: Any  # mujoco.batch.Batch
   state: np.ndarray  # (W, nstate) float64 integration-state rows
@@ -53,6 +54,24 @@ class Views:
   warning: np.ndarray  # (W, mjNWARNING, 2) counts and last info of MuJoCo's warnings
   v_max: np.ndarray  # (W, 1) float64 wheel top speed of each simulation
   warned: np.ndarray  # (W,) int64 each simulation's MuJoCo warnings counted so far (updated in place)
+  total: np.ndarray  # (1,) int64 warned.sum(): the count a step that raised no warning leaves
+  wheel_at: np.ndarray  # (W, 2 R) flat index into state of each world's wheel velocities
+  body_at: np.ndarray  # (W, R, 2) flat index into xpos of each world's robots' planar positions
+  sensors: np.ndarray  # (W, 2 R) float64 scratch: the wheel velocities
+
+
+def _views(b, v_max: np.ndarray, wheel_dofs: np.ndarray, bodies: np.ndarray) -> Views:
+  xpos = b.bind("xpos")  # an output is copied out only by calls after it is bound: before the first step
+  b.reset()
+  state, qvel = b.state, b.bind("qvel")
+  w = state.shape[0]
+  qvel_at = (qvel.__array_interface__["data"][0] - state.__array_interface__["data"][0]) // state.itemsize
+  wheel_at = np.arange(w)[:, None] * state.shape[1] + qvel_at + wheel_dofs[None, :]
+  body_at = (np.arange(w)[:, None, None] * xpos[0].size + 3 * bodies[None, :, None] + np.arange(2)[None, None, :])
+  warned = b.warning[:, :, 0].sum(axis=1).astype(np.int64)
+  return Views(batch=b, state=state, ctrl=b.bind("ctrl"), qvel=qvel, xpos=xpos, warning=b.warning, v_max=v_max,
+               warned=warned, total=np.asarray([warned.sum()]), wheel_at=wheel_at, body_at=body_at,
+               sensors=np.zeros(wheel_at.shape))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,21 +111,18 @@ def _build(plan: Plan, group: GroupSpec, mesh, threads: int | None) -> World:
   # halves a Batch of 4 worlds (results/bench/sims_per_thread_AMD_EPYC.json), and a lone world
   # keeps one. The numbers do not depend on it.
   per_batch = min(per_device, max(1, local // SIMS_PER_THREAD))
+  idx = chain_state.chain_indices(models[0], chains)
+  wheel_dofs = np.asarray([a for i in idx for a in i.wheel_qvel])
+  bodies = np.asarray([b for i in idx for b in i.robot_body])
   views, rows0 = {}, np.zeros((group.batch, mujoco.mj_stateSize(models[0], chain_state.STATE_SPEC)))
   for i in positions:
     sims = point_of[i * local:(i + 1) * local]
     b = mj_batch.Batch(models[0], local, per_batch, persistent=True)
     if group.swept:
       b.set_models([models[k] for k in sims])
-    xpos = b.bind("xpos")  # an output is copied out only by calls after it is bound: before the first step
-    b.reset()
-    views[i] = Views(batch=b, state=b.state, ctrl=b.bind("ctrl"), qvel=b.bind("qvel"), xpos=xpos, warning=b.warning,
-                     v_max=np.asarray([points[k].v_max for k in sims], np.float64)[:, None],
-                     warned=b.warning[:, :, 0].sum(axis=1).astype(np.int64))
+    views[i] = _views(b, np.asarray([points[k].v_max for k in sims], np.float64)[:, None], wheel_dofs, bodies)
     rows0[i * local:(i + 1) * local] = b.state
-  idx = chain_state.chain_indices(models[0], chains)
-  host = Host(views=views, wheel_dofs=np.asarray([a for i in idx for a in i.wheel_qvel]),
-              bodies=np.asarray([b for i in idx for b in i.robot_body]), substeps=group.params.substeps)
+  host = Host(views=views, wheel_dofs=wheel_dofs, bodies=bodies, substeps=group.params.substeps)
   wheel_cols, robot_rows, maps = simulator.slot_layout(
       chains, lambda k: chain_state.state_map(models[0], chains, k, group.params))
   shard = NamedSharding(mesh, P("runs"))
@@ -123,15 +139,17 @@ def _build(plan: Plan, group: GroupSpec, mesh, threads: int | None) -> World:
 def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, out_positions, out_bad) -> None:
   """One control step of one device's worlds of one group, in C, written into the out arrays.
 
-  The failure checks run over the whole batch first (one warning total, one finite sum, one
-  largest |qvel|) and per world only when one of them fails: on a small batch each NumPy call
-  costs more in dispatch than in arithmetic.
+  Each call holds Python's GIL but for `Batch.step`, so on a host of many devices these calls
+  queue for it: the work is a dozen whole-array NumPy calls into bound buffers (no temporaries,
+  no `np.clip`, whose wrapper costs several plain ufuncs). The program clips (`_advance`): the
+  commands before (float32, exact), the sensors after (``qvel / v_max`` in float64, rounded to
+  float32: clipping after the rounding gives the same bits). The failure checks run over the
+  whole batch first (the warning total, one finite sum, the largest and smallest qvel) and per
+  world only when one of them fails.
   """
   v = host.views[dev]
   v.state[:] = rows.view(np.float64)
-  np.multiply(np.clip(commands, -1.0, 1.0, dtype=np.float64), v.v_max, out=v.ctrl)
-  counts = v.warning[:, :, 0]
-  before = counts.sum()
+  np.multiply(commands, v.v_max, out=v.ctrl)
   ids = np.flatnonzero(~frozen) if frozen.any() else None
   failed = None
   if ids is None or len(ids):
@@ -139,8 +157,10 @@ def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, o
       v.batch.step(ids, nstep=host.substeps)
     except mj_batch.SimulationError as e:  # those simulations kept their state; the others ran
       failed = np.asarray(e.ids)
-  warned = failed is not None or counts.sum() != before
-  if not warned and np.isfinite(v.state.sum()) and np.abs(v.qvel).max(initial=0.0) < BLOWUP_QVEL:
+  counts = v.warning[:, :, 0]
+  total = counts.sum()
+  warned = failed is not None or total != v.total[0]
+  if not warned and np.isfinite(v.state.sum()) and v.qvel.max() < BLOWUP_QVEL and v.qvel.min() > -BLOWUP_QVEL:
     out_bad[...] = False
   else:
     went_bad = ((counts.sum(axis=1) > v.warned) | ~np.isfinite(v.state).all(axis=1)
@@ -150,9 +170,11 @@ def _step(host: Host, dev: int, rows, commands, frozen, out_rows, out_sensors, o
     out_bad[...] = went_bad & ~frozen
   if warned:
     v.warned[:] = counts.sum(axis=1)
+    v.total[0] = total
   out_rows[...] = v.state.view(np.uint32)
-  np.clip(v.qvel[:, host.wheel_dofs] / v.v_max, -1.0, 1.0, out=out_sensors, casting="same_kind")
-  out_positions[...] = v.xpos[:, host.bodies, :2]
+  np.take(v.state, v.wheel_at, out=v.sensors)
+  np.divide(v.sensors, v.v_max, out=out_sensors, casting="same_kind")
+  np.take(v.xpos, v.body_at, out=out_positions)
 
 
 def _advance(worlds, models, datas, commands, frozen) -> tuple[StepOut, ...]:
@@ -174,11 +196,11 @@ def _advance(worlds, models, datas, commands, frozen) -> tuple[StepOut, ...]:
       rows, cmd, fr = (np.asarray(a) for a in args[3 * k:3 * k + 3])
       _step(w.host, dev, rows, cmd, fr, *(np.asarray(o) for o in out[k]))
 
-  args = [x for trio in zip(datas, commands, frozen) for x in trio]
+  args = [x for trio in zip(datas, (jnp.clip(c, -1.0, 1.0) for c in commands), frozen) for x in trio]
   # Input 1 + 3k (group k's rows) is output 4k (its new rows): stepped in place.
   alias = {1 + 3 * k: 4 * k for k in range(len(worlds))}
   out = buffer_callback(host_step, tuple(shapes), input_output_aliases=alias)(jax.lax.axis_index("runs"), *args)
-  return tuple(StepOut(*o) for o in out)
+  return tuple(StepOut(data=o[0], sensors=jnp.clip(o[1], -1.0, 1.0), positions=o[2], bad=o[3]) for o in out)
 
 
 # --------------------------------------------------------------------- local (per device)
