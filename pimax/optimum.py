@@ -193,6 +193,10 @@ def count_maxima(alphas: np.ndarray, pis: np.ndarray, converged: np.ndarray, thr
   if len(idx) <= 1:
     return len(idx)
   a, p = np.asarray(alphas, np.float64)[idx], np.asarray(pis, np.float64)[idx]
+  # A float32 stationary solve leaves states its chain hardly visits at about -1e-9: as weights
+  # they are 0 (a negative weight would make a distance negative, which no linkage takes).
+  p = np.maximum(p, 0.0)
+  p /= p.sum(-1, keepdims=True)
   n = len(idx)
   condensed = np.array([policy_distance(a[i], a[j], p[i], p[j]) for i in range(n) for j in range(i + 1, n)])
   return int(fcluster(linkage(condensed, "single"), threshold, "distance").max())

@@ -126,3 +126,13 @@ def test_the_command_on_a_directory_a_checkpoint_and_a_recovered_file(toy, tmp_p
   results.slim(d, model=False)
   proc = cli_run("optimum", d, "--starts", "4")
   assert proc.returncode == 2 and "holds no delta" in proc.stderr
+
+
+def test_a_stationary_weight_rounded_below_zero_counts_as_none():
+  """A float32 solve gives an unvisited state a weight of about -1e-9: the endpoints still
+  cluster (no negative distance), and that state's policy row does not split them."""
+  a = np.array([[0.5, 0.5], [1.0, 0.0]])
+  b = np.array([[0.5, 0.5], [0.0, 1.0]])
+  c = np.array([[1.0, 0.0], [0.5, 0.5]])
+  pis = np.array([[1.0 + 2e-9, -2e-9], [1.0 + 1e-9, -1e-9], [0.5, 0.5]])
+  assert optimum.count_maxima(np.stack([a, b, c]), pis, np.ones(3, bool)) == 2
