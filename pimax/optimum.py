@@ -224,51 +224,62 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_step
   from pimax import maps, rule
   from tqdm import tqdm
 
-  full = jax.jit(lambda d, a: _ascent(_full_family(d, eta, floor), a, tol, check_every, max_steps, floor))
-  split = jax.jit(lambda d, lr: _ascent(_split_family(d, eta, floor), lr, tol, check_every, max_steps, floor))
+  # Every run's controller c of a cohort ascends at once (vmap over their models): on a CPU
+  # one ascent's small operations cost more in dispatch than in arithmetic.
+  many = lambda fam: jax.jit(jax.vmap(lambda d, x: _ascent(fam(d, eta, floor), x, tol, check_every, max_steps, floor)))
+  full, split = many(_full_family), many(_split_family)
   j_one = jax.jit(rule.j_of)
-  product = jax.jit(jax.vmap(lambda lr: maps.combined_policy(lr[0], lr[1])))
+  product = jax.jit(jax.vmap(jax.vmap(lambda lr: maps.combined_policy(lr[0], lr[1]))))
   pis = jax.jit(jax.vmap(lambda a, d: rule.stationary(rule.transition(a, d)), in_axes=(0, None)))
-  todo = [(m, j, c) for m in models for j in range(len(m.runs)) for c in range(m.alpha.shape[1])]
+  todo = [(m, c) for m in models for c in range(m.alpha.shape[1])]
   rows = []
-  for m, j, c in tqdm(todo, desc="optimum: controllers", disable=quiet, unit="ctrl"):
+  bar = tqdm(total=sum(len(m.runs) for m, _ in todo), desc="optimum: controllers", disable=quiet, unit="ctrl")
+  for m, c in todo:
     spec = m.cohort
-    delta, learned = jnp.asarray(m.delta[j, c], jnp.float32), jnp.asarray(m.alpha[j, c], jnp.float32)
-    s_n, a_n = learned.shape
-    rng = np.random.default_rng([seed, int(m.runs[j]), c])
-    base = dict(cohort=spec.index, label=spec.label, control=spec.control, bins=spec.bins, run=int(m.runs[j]),
-                seed=int(m.seeds[j]), controller=c, starts=starts, j_learned=float(j_one(delta, learned)))
-    visits = np.asarray(m.n_sa[j, c])
-    low = visits < LOW_VISITS
-
-    def low_mass(alpha):
-      pi = np.asarray(rule.stationary(rule.transition(alpha, delta)))
-      return float((pi[:, None] * np.asarray(alpha))[low].sum())
-
-    maxima = lambda alphas, ok: count_maxima(np.asarray(alphas), np.asarray(pis(alphas, delta)), np.asarray(ok))
-    ends, j_ends, k, ok = full(delta, jnp.asarray(_dirichlet(rng, (starts, s_n, a_n))))
-    from_learned, j_from_learned, _, _ = full(delta, learned[None])
-    j_ends = np.asarray(j_ends, np.float64)
-    all_j = np.concatenate([j_ends, np.asarray(j_from_learned, np.float64)])
-    best_i = int(np.argmax(all_j))
-    best_alpha = ends[best_i] if best_i < starts else from_learned[0]
-    best = float(all_j[best_i])
-    rows.append(dict(base, family="full", steps=int(np.max(k)), j_best=best,
-                     **_summary(j_ends, best, np.asarray(ok), maxima(ends, ok)),
-                     low_visit_mass=low_mass(best_alpha), ratios=j_ends / best))
+    deltas, learned = jnp.asarray(m.delta[:, c], jnp.float32), jnp.asarray(m.alpha[:, c], jnp.float32)
+    s_n, a_n = learned.shape[1:]
+    rngs = [np.random.default_rng([seed, int(r), c]) for r in m.runs]
+    starts0 = jnp.asarray(np.stack([_dirichlet(rng, (starts, s_n, a_n)) for rng in rngs]))
+    ends, j_ends, k, ok = full(deltas, starts0)
+    from_learned, j_from_learned, _, _ = full(deltas, learned[:, None])
     if spec.control == "combined":
       b = spec.bins
-      lr0 = jnp.asarray(_dirichlet(rng, (starts, 2, b, b)))
-      lr, j_split, ks, ok_s = split(delta, lr0)
-      pf, j_pf, kf, ok_f = full(delta, product(lr0))
-      j_split, j_pf = np.asarray(j_split, np.float64), np.asarray(j_pf, np.float64)
-      best_pair = max(best, float(j_split.max()), float(j_pf.max()))
-      for fam, js, kk, alphas, oks in (("split-subfamily", j_split, ks, product(lr), ok_s),
-                                       ("full-from-product", j_pf, kf, pf, ok_f)):
-        i = int(np.argmax(js))
-        rows.append(dict(base, family=fam, steps=int(np.max(kk)), j_best=best_pair,
-                         **_summary(js, best_pair, np.asarray(oks), maxima(alphas, oks)),
-                         low_visit_mass=low_mass(alphas[i]), ratios=js / best_pair))
+      lr0 = jnp.asarray(np.stack([_dirichlet(rng, (starts, 2, b, b)) for rng in rngs]))
+      lr, j_split, ks, ok_s = split(deltas, lr0)
+      pf, j_pf, kf, ok_f = full(deltas, product(lr0))
+      split_alphas = product(lr)
+    for j in range(len(m.runs)):
+      delta = deltas[j]
+      base = dict(cohort=spec.index, label=spec.label, control=spec.control, bins=spec.bins, run=int(m.runs[j]),
+                  seed=int(m.seeds[j]), controller=c, starts=starts, j_learned=float(j_one(delta, learned[j])))
+      low = np.asarray(m.n_sa[j, c]) < LOW_VISITS
+
+      def low_mass(alpha, delta=delta, low=low):
+        pi = np.asarray(rule.stationary(rule.transition(alpha, delta)))
+        return float((pi[:, None] * np.asarray(alpha))[low].sum())
+
+      def maxima(alphas, converged, delta=delta):
+        return count_maxima(np.asarray(alphas), np.asarray(pis(alphas, delta)), np.asarray(converged))
+      j_end = np.asarray(j_ends[j], np.float64)
+      all_j = np.concatenate([j_end, np.asarray(j_from_learned[j], np.float64)])
+      best_i = int(np.argmax(all_j))
+      best_alpha = ends[j, best_i] if best_i < starts else from_learned[j, 0]
+      best = float(all_j[best_i])
+      rows.append(dict(base, family="full", steps=int(np.max(k[j])), j_best=best,
+                       **_summary(j_end, best, np.asarray(ok[j]), maxima(ends[j], ok[j])),
+                       low_visit_mass=low_mass(best_alpha), ratios=j_end / best))
+      if spec.control == "combined":
+        js_split, js_pf = np.asarray(j_split[j], np.float64), np.asarray(j_pf[j], np.float64)
+        best_pair = max(best, float(js_split.max()), float(js_pf.max()))
+        for fam, js, kk, alphas, oks in (("split-subfamily", js_split, ks[j], split_alphas[j], ok_s[j]),
+                                         ("full-from-product", js_pf, kf[j], pf[j], ok_f[j])):
+          i = int(np.argmax(js))
+          rows.append(dict(base, family=fam, steps=int(np.max(kk)), j_best=best_pair,
+                           **_summary(js, best_pair, np.asarray(oks), maxima(alphas, oks)),
+                           low_visit_mass=low_mass(alphas[i]), ratios=js / best_pair))
+      bar.update(1)
+  bar.close()
+  rows.sort(key=lambda r: (r["cohort"], r["run"], r["controller"]))  # stable: each controller's families in order
   return rows
 
 
