@@ -41,7 +41,7 @@ def build() -> argparse.ArgumentParser:
 def _engine_commands(sub, fmt, sets: dict, quiet: dict, threads: dict) -> None:
   """run, resume, analyze: the commands that step the engine."""
   runp = sub.add_parser("run", help="run an experiment file", formatter_class=fmt,
-                        epilog="Every config key, with its default and what it allows: README.md, 'Experiment "
+                        epilog="Every config key, with its default and what it allows: docs/experiments.md, 'Experiment "
                                "files' (the defaults live in pimax/config/schema.py).",
                         description="Run an experiment file (TOML, see configs/) into a results directory.")
   runp.add_argument("config", type=pathlib.Path, help="experiment file, e.g. configs/default.toml")
