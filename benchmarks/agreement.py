@@ -19,17 +19,16 @@ import argparse
 import contextlib
 import dataclasses
 import pathlib
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from pimax.chain import model as chain, step
-from tests import probe  # MJX against C on the same commands, as the tests measure it
+from pimax.chain import model as chain
+from pimax.chain import step
 from pimax.chain.params import ChainParams
-
+from tests import probe  # MJX against C on the same commands, as the tests measure it
 
 
 def run(n: int, impl: str, p: ChainParams, precision: str | None, steps: int = 100) -> dict:
@@ -57,7 +56,9 @@ def main():
   ap = argparse.ArgumentParser()
   ap.add_argument("--robots", default="3,5")
   ap.add_argument("--impls", default="jax,warp")
-  ap.add_argument("--precisions", default="highest,default", help="jax_default_matmul_precision values ('default': none)")
+  ap.add_argument(
+    "--precisions", default="highest,default", help="jax_default_matmul_precision values ('default': none)"
+  )
   ap.add_argument("--physics", default="", help="ChainParams overrides, e.g. timestep=0.01,substeps=10")
   ap.add_argument("--out", type=pathlib.Path, default=None)
   args = ap.parse_args()

@@ -32,10 +32,11 @@ def provenance() -> dict:
   import jax
   import mujoco
   import numpy as np
+
   from pimax import machine
   dev = jax.devices()[0]
   return dict(argv=[pathlib.Path(sys.argv[0]).name] + sys.argv[1:], git_commit=git_commit(),
-              date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+              date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
               machine=machine.describe(getattr(dev, "device_kind", dev.platform)),
               versions=dict(jax=jax.__version__, mujoco=mujoco.__version__, numpy=np.__version__))
 
@@ -49,7 +50,8 @@ def cpu_name() -> str:
 def c_engine(exp, devices: int, threads: int | None):
   """The engine of a MuJoCo C experiment on the first ``devices`` CPU devices of this process
   (which may have more): a plan and a mesh of that many."""
-  from pimax.engine import plan as plan_mod, program, sharding
+  from pimax.engine import plan as plan_mod
+  from pimax.engine import program, sharding
   plan = plan_mod.make_plan(exp, devices=devices, backend="cpu", cpu_devices=devices)
   return program.build(plan, mesh=sharding.make_mesh("cpu", devices), threads=threads)
 

@@ -32,7 +32,6 @@ import json
 import os
 import pathlib
 import platform
-import sys
 import time
 
 import numpy as np
@@ -84,6 +83,7 @@ def bench_engine(exp, chunks: int = 3, save: bool = True) -> dict:
   """Build + compile + first chunk, then ``chunks`` timed chunks and one orbax save; the
   wall time of the experiment's full length projected from them."""
   import jax
+
   from pimax.engine import api, checkpoint, program
   t0 = time.perf_counter()
   plan = api.make_plan(exp)
@@ -151,10 +151,11 @@ def main():
       print(f"wrote {p}")
     return
 
+  import gputrace
   import jax
   import mujoco
   import physics as physics_bench
-  import gputrace
+
   from pimax.engine import plan as plan_mod
 
   t_start = time.perf_counter()
@@ -204,7 +205,9 @@ def main():
         row["mujoco_c_wall_s"] = c_wall_for(per_r, c_rows[v], exp.steps, params_of(VARIANTS[v]).substeps)
         row["vs_mujoco_c"] = row["mujoco_c_wall_s"] / row["projected_wall_s"]
       res["paper_grid"][v] = row
-      print(v, {k: row[k] for k in ("control_step_latency_us", "compile_and_first_chunk_s", "projected_wall_s")}, flush=True)
+      print(
+        v, {k: row[k] for k in ("control_step_latency_us", "compile_and_first_chunk_s", "projected_wall_s")}, flush=True
+      )
       save()
     if "after" in res["paper_grid"]:
       res["paper_grid_wall_s"] = res["paper_grid"]["after"]["projected_wall_s"]
@@ -268,7 +271,7 @@ def main():
       print(res["levers"][-1]["lever"], {k: res["levers"][-1][k] for k in (
           "latency_us_per_control_step", "kernels_per_physics_step", "gpu_busy_us_per_physics_step")}, flush=True)
       save()
-  for name, key, values in (("batch", "batch", ints(args.batches)), ("chain", "robots", ints(args.chains))):
+  for name, _key, values in (("batch", "batch", ints(args.batches)), ("chain", "robots", ints(args.chains))):
     if not section(name):
       continue
     res[name] = {}
@@ -297,9 +300,13 @@ def summary(res: dict) -> None:
       print(f"{key} = {res[key]:,.2f}")
   for sec in ("paper_grid", "single_run", "engine"):
     for v, row in res.get(sec, {}).items():
-      print(f"{sec:<11}{v:<8} {row['control_step_latency_us']:>10,.0f} us/step  compile+first {row['compile_and_first_chunk_s']:6.1f} s"
-            f"  projected {row['projected_wall_s']:>9,.0f} s" + (f"  vs C {row['vs_mujoco_c']:.2f}" if "vs_mujoco_c" in row else "")
-            + (f"  ratio {row['ratio_vs_mujoco_c']:.2f}" if "ratio_vs_mujoco_c" in row else ""))
+      print(
+        f"{sec:<11}{v:<8} {row['control_step_latency_us']:>10,.0f} us/step  "
+        f"compile+first {row['compile_and_first_chunk_s']:6.1f} s"
+        f"  projected {row['projected_wall_s']:>9,.0f} s"
+        + (f"  vs C {row['vs_mujoco_c']:.2f}" if "vs_mujoco_c" in row else "")
+        + (f"  ratio {row['ratio_vs_mujoco_c']:.2f}" if "ratio_vs_mujoco_c" in row else "")
+      )
 
 
 def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
@@ -320,7 +327,7 @@ def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
                      label=f"MJX {d['impl']}, {v}, batch {rows[0]['batch']}", **styles.get(v, {}))
     for v, rows in d.get("mujoco_c", {}).items():
       # C's time for a batch: its per-core time per world, over ceil(batch / threads) rounds.
-      c_us = lambda r, b: np.ceil(b / d["threads"]) * r["substeps"] * r["us_per_physics_step_per_core"]
+      c_us = lambda r, b, d=d: np.ceil(b / d["threads"]) * r["substeps"] * r["us_per_physics_step_per_core"]
       ls = {k: s for k, s in styles.get(v, {}).items() if k == "ls"}
       five = next((r for r in rows if r["robots"] == 5), None)
       if five and d.get("batch", {}).get(v):
@@ -332,7 +339,9 @@ def plot(paths: list[pathlib.Path]) -> list[pathlib.Path]:
                        label=f"MuJoCo C, {d['threads']} threads, {v}, batch {b}", **ls)
   ax[0].set(xlabel="worlds in the batch (5-robot chains)", ylabel="µs per control step (0.1 s simulated)",
             title="latency vs batch")
-  ax[1].set(xlabel="robots in the chain", ylabel="µs per control step (0.1 s simulated)", title="latency vs chain length")
+  ax[1].set(
+    xlabel="robots in the chain", ylabel="µs per control step (0.1 s simulated)", title="latency vs chain length"
+  )
   ax[1].set_xticks(range(1, 9))
   for a in ax:
     if a.get_legend_handles_labels()[0]:

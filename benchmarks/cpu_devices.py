@@ -29,6 +29,7 @@ EXPERIMENTS = {"default": ("configs/default.toml", []), "grid": ("configs/paper.
 
 def measure(name: str, devices: list[int], threads: int, steps: int, rounds: int) -> dict:
   import jax
+
   from pimax import config, machine
   path, sets = EXPERIMENTS[name]
   exp = config.load(common.ROOT / path, sets + [f"chunk={steps}", f"steps={4 * steps}",

@@ -81,9 +81,9 @@ def _time(fn, repeats: int) -> float:
 
 def measure(name: str, threads: int, steps: int, repeats: int, learning_cores=(1, 2)) -> dict:
   import jax
-  import jax.numpy as jnp
+
   from pimax import config
-  from pimax.engine import api, program, runs
+  from pimax.engine import api, program
   path, sets = EXPERIMENTS[name]
   exp = config.load(common.ROOT / path, sets + [f"chunk={steps}", f"steps={4 * steps}",
                                                 f"checkpoint_every={4 * steps}", "keep_period=0"])
@@ -194,12 +194,15 @@ def _time_dispatch(engine, steps: int, repeats: int) -> float:
   import jax
   import jax.numpy as jnp
   from jax.sharding import PartitionSpec as P
+
   from pimax.engine import sim_mujoco
   worlds = engine.worlds
 
   def local(datas):
     def body(datas, _):
-      cmds = tuple(jnp.zeros((d.shape[0], 2 * w.spec.n_robots), jnp.float32) for w, d in zip(worlds, datas))
+      cmds = tuple(
+        jnp.zeros((d.shape[0], 2 * w.spec.n_robots), jnp.float32) for w, d in zip(worlds, datas, strict=False)
+      )
       frozen = tuple(jnp.zeros((d.shape[0],), bool) for d in datas)
       return tuple(o.data for o in sim_mujoco.SIMULATOR.advance(worlds, None, datas, cmds, frozen)), None
     return jax.lax.scan(body, datas, None, length=steps)[0]
@@ -215,18 +218,28 @@ def _time_dispatch(engine, steps: int, repeats: int) -> float:
 def _pinned_learning(name: str, cores: int, steps: int, repeats: int) -> float:
   """The learning alone (`--learning-only`) in a process pinned to the first ``cores`` cores."""
   cpus = sorted(os.sched_getaffinity(0))[:cores]
-  cmd = ["taskset", "-c", ",".join(map(str, cpus)), sys.executable, "-m", "benchmarks.cpu_step", "--learning-only", name,
-         "--steps", str(steps), "--repeats", str(repeats)]
+  cmd = [
+    "taskset",
+    "-c",
+    ",".join(map(str, cpus)),
+    sys.executable,
+    "-m",
+    "benchmarks.cpu_step",
+    "--learning-only",
+    name,
+    "--steps",
+    str(steps),
+    "--repeats",
+    str(repeats),
+  ]
   out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=common.ROOT).stdout
   return json.loads(out.strip().splitlines()[-1])["learning_us"]
 
 
 def learning_only(name: str, steps: int, repeats: int) -> dict:
   """The learning alone of one experiment (as in `measure`), for a pinned process."""
-  import jax
-  import jax.numpy as jnp
   from pimax import config
-  from pimax.engine import api, program, runs
+  from pimax.engine import api, program
   path, sets = EXPERIMENTS[name]
   exp = config.load(common.ROOT / path, sets + [f"chunk={steps}", f"steps={4 * steps}",
                                                 f"checkpoint_every={4 * steps}", "keep_period=0"])
@@ -240,13 +253,14 @@ def _learning_s(engine, exp, steps: int, repeats: int) -> float:
   import jax
   import jax.numpy as jnp
   from jax.sharding import PartitionSpec as P
+
   from pimax.engine import runs
   smap = lambda f, n_in: jax.jit(jax.shard_map(f, mesh=engine.mesh, in_specs=(P("runs"),) * n_in,
                                                out_specs=P("runs"), check_vma=False))
   devices = engine.mesh.size
   learn_s = 0.0
-  for flat, params in zip(engine.flats, engine.params):
-    log_every = exp.metrics.log_every
+  log_every = exp.metrics.log_every
+  for flat, params in zip(engine.flats, engine.params, strict=False):
     st = smap(lambda p, flat=flat: runs.init(flat, exp, p, jnp.zeros(flat.wheels)), 1)(params)
 
     def body(st, xs, flat=flat, p=None):
@@ -271,9 +285,18 @@ def main():
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--experiments", default="default,single_5_10,grid")
   ap.add_argument("--threads", default="1,2")
-  ap.add_argument("--steps", type=int, default=1000, help="control steps per timing (one chunk: a program call has a fixed cost, which a short chunk would overstate)")
+  ap.add_argument(
+    "--steps",
+    type=int,
+    default=1000,
+    help="control steps per timing (one chunk: a program call has a fixed cost, which a short chunk would overstate)",
+  )
   ap.add_argument("--repeats", type=int, default=5)
-  ap.add_argument("--learning-cores", default="1,2", help="core counts the pinned learning is timed on (those above the cores this process may use are skipped)")
+  ap.add_argument(
+    "--learning-cores",
+    default="1,2",
+    help="core counts the pinned learning is timed on (those above the cores this process may use are skipped)",
+  )
   ap.add_argument("--learning-only", default=None, metavar="EXPERIMENT", help=argparse.SUPPRESS)
   ap.add_argument("--out", type=pathlib.Path, default=None)
   args = ap.parse_args()

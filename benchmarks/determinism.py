@@ -79,8 +79,10 @@ def compare(a: pathlib.Path, b: pathlib.Path) -> dict:
   if both:
     import jax
     ca, cb = checkpoint.restore_host(a, both[-1])[1], checkpoint.restore_host(b, both[-1])[1]
-    for i, (x, y) in enumerate(zip(ca, cb)):
-      for (path, u), (_, v) in zip(jax.tree_util.tree_leaves_with_path(x), jax.tree_util.tree_leaves_with_path(y)):
+    for i, (x, y) in enumerate(zip(ca, cb, strict=False)):
+      for (path, u), (_, v) in zip(
+        jax.tree_util.tree_leaves_with_path(x), jax.tree_util.tree_leaves_with_path(y), strict=False
+      ):
         d = _diff(np.asarray(u), np.asarray(v))
         if d is not None:
           diffs[f"checkpoint {both[-1]} cohort_{i}{jax.tree_util.keystr(path)}"] = d
@@ -134,8 +136,9 @@ def main():
                  killed_after_step=500, killed_run_had_finished=finished_before_kill, wall_s=time.perf_counter() - t0)
     out["run_to_run_bitwise"] = out["run_to_run"]["bitwise"]
     out["resume_bitwise"] = out["resume"]["bitwise"]
-  path = common.write(args.out or common.ROOT / "results" / "bench" / f"determinism_{common.card().replace(' ', '_')}.json",
-                      out)
+  path = common.write(
+    args.out or common.ROOT / "results" / "bench" / f"determinism_{common.card().replace(' ', '_')}.json", out
+  )
   print(json.dumps({k: out[k] for k in out if k.endswith("bitwise") or k == "first_differing_logged_step"}))
   print(f"wrote {path}")
 

@@ -23,6 +23,7 @@ from benchmarks import common
 
 def _batch(rng, k: int, s: int):
   import jax.numpy as jnp
+
   from pimax import rule
   st = rule.init(s, s)
   stack = lambda x: jnp.broadcast_to(x, (k,) + x.shape)
@@ -35,6 +36,7 @@ def _batch(rng, k: int, s: int):
 def measure(k: int, s: int, steps: int, repeats: int) -> dict:
   import jax
   import jax.numpy as jnp
+
   from pimax import rule
   rng = np.random.default_rng(s)
   st = _batch(rng, k, s)
@@ -56,7 +58,9 @@ def measure(k: int, s: int, steps: int, repeats: int) -> dict:
   q = jax.vmap(rule.transition)(st.alpha, st.delta)
   m = np.eye(s)[None] - np.asarray(q, np.float64) + 1.0
   with jax.enable_x64(True):
-    g64 = np.asarray(jax.vmap(rule.exact_gradient)(jnp.asarray(st.delta, jnp.float64), jnp.asarray(st.alpha, jnp.float64)))
+    g64 = np.asarray(
+      jax.vmap(rule.exact_gradient)(jnp.asarray(st.delta, jnp.float64), jnp.asarray(st.alpha, jnp.float64))
+    )
   g32 = np.asarray(jax.vmap(rule.exact_gradient)(st.delta, st.alpha), np.float64)
   med = {g: float(np.median(v)) for g, v in times.items()}
   return dict(controllers=k, states=s, steps=steps, repeats=repeats, paper_us_per_update_batch=med["paper"],
@@ -77,9 +81,12 @@ def main():
   out = common.new_path(args.out or common.ROOT / "results" / "bench" / f"exact_gradient_{cpu}.json")
   out.write_text(json.dumps(res, indent=2) + "\n")
   for b in res["batches"]:
-    print(f"{b['controllers']} x S={b['states']}: paper {b['paper_us_per_update_batch']:.0f} us, exact "
-          f"{b['exact_us_per_update_batch']:.0f} us ({b['exact_over_paper']:.2f}x); cond <= {b['max_condition_number']:.0f}, "
-          f"float32 vs 64 <= {b['max_rel_float32_float64']:.1e}")
+    print(
+      f"{b['controllers']} x S={b['states']}: paper {b['paper_us_per_update_batch']:.0f} us, exact "
+      f"{b['exact_us_per_update_batch']:.0f} us ({b['exact_over_paper']:.2f}x); "
+      f"cond <= {b['max_condition_number']:.0f}, "
+      f"float32 vs 64 <= {b['max_rel_float32_float64']:.1e}"
+    )
   print(f"wrote {out}")
 
 

@@ -33,7 +33,6 @@ import argparse
 import dataclasses
 import json
 import pathlib
-import sys
 
 import numpy as np
 import scipy.stats
@@ -42,7 +41,6 @@ from pimax import results as R
 from pimax.chain import probe
 from pimax.chain.params import ChainParams
 from pimax.report import stats
-
 from tests import sanity as sanity_check  # the physical sanity check the tests apply, at length
 
 # The physics defaults of config.json schema 1 (pimax before the latency work): a schema-1
@@ -134,7 +132,7 @@ def plot(path: pathlib.Path, base: Runs, cands: dict) -> None:
       series = [("baseline", R.finite(base.by_config[label], key))]
       for name, cand in cands.items():
         series.append((name, R.finite(cand.by_config.get(label, []), key)))
-      for k, (name, v) in enumerate(series):
+      for k, (_name, v) in enumerate(series):
         ax.scatter(np.full(len(v), k) + np.random.default_rng(k).uniform(-0.15, 0.15, len(v)), v, s=6, alpha=0.6)
         ax.errorbar(k + 0.3, v.mean(), yerr=stats.sd(v), fmt="o", color="k", capsize=3)
       ax.set_xticks(range(len(series)), [s[0] for s in series], fontsize=7)
@@ -161,7 +159,7 @@ def main():
                            fuse=base.fuse, simulator=base.simulator),
              margins=dict(rule=args.margins, fixed=MARGINS, spread=SPREAD), level=LEVEL, candidates={})
   cands = {}
-  for name, d in zip(names, args.candidate):
+  for name, d in zip(names, args.candidate, strict=False):
     cand = load(d)
     cands[name] = cand
     p = ChainParams(**{k: v for k, v in cand.physics.items() if k in ChainParams.__dataclass_fields__})
@@ -180,7 +178,7 @@ def main():
     for r in eq:
       print(f"{r['config']:<8}{r['metric']:<26}{r['baseline_mean']:>9.3f}±{r['baseline_sd']:.3f}"
             f"{r['candidate_mean']:>9.3f}±{r['candidate_sd']:.3f}{r['difference']:>+8.3f}"
-            f"{'[%+.3f, %+.3f]' % tuple(r['ci90']):>18}{r['margin']:>8.2f}{r['p_tost']:>9.2g}"
+            f"{'[{:+.3f}, {:+.3f}]'.format(*tuple(r['ci90'])):>18}{r['margin']:>8.2f}{r['p_tost']:>9.2g}"
             f"{r['smallest_supported_margin']:>9.3f}{'' if r['equivalent'] else '  not shown'}"
             f"   (difference: Welch p {r['p_welch']:.2g}, Mann-Whitney p {r['p_mann_whitney']:.2g})")
   path = common.write(args.out, out)

@@ -51,6 +51,7 @@ def _params():
 
 def _batches(worlds: int, threads: dict):
   from mujoco import batch as mj_batch
+
   from pimax.engine import sim_mujoco
   p = _params()
   out = {}
@@ -84,7 +85,7 @@ def by_cost(threads: int) -> dict:
   n = np.maximum(1, np.floor(share)).astype(int)
   while n.sum() < threads:
     n[np.argmax(share - n)] += 1
-  return dict(zip(LENGTHS, map(int, n)))
+  return dict(zip(LENGTHS, map(int, n), strict=False))
 
 
 def concurrent(worlds: int, threads: int, steps: int) -> float:
@@ -181,10 +182,19 @@ def main():
           f"{run['over_ceiling']:.2f}x the ceiling ({run['devices']} devices, {run['threads']} threads)", flush=True)
     data["end_to_end"] = run
     cpu = common.cpu_name() + (f"_{os.cpu_count()}" if (os.cpu_count() or 0) > 2 else "")
-    table = append_row(common.ROOT / "results" / "bench" / f"grid_end_to_end_{cpu}.json",
-                       dict(threads=run["threads"], devices=run["devices"], control_steps_per_s=run["control_steps_per_s"],
-                            ceiling_us=modes["ceiling_us"], over_ceiling=run["over_ceiling"], command=run["command"],
-                            commit=data["git_commit"], date=data["date"]))
+    table = append_row(
+      common.ROOT / "results" / "bench" / f"grid_end_to_end_{cpu}.json",
+      dict(
+        threads=run["threads"],
+        devices=run["devices"],
+        control_steps_per_s=run["control_steps_per_s"],
+        ceiling_us=modes["ceiling_us"],
+        over_ceiling=run["over_ceiling"],
+        command=run["command"],
+        commit=data["git_commit"],
+        date=data["date"],
+      ),
+    )
     print(f"appended a row to {table}")
   print(f"wrote {common.write(common.ROOT / 'results' / 'bench' / f'grid_probe_{common.cpu_name()}.json', data)}")
 

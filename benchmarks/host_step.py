@@ -49,7 +49,7 @@ def measure(config: str, devices: int, calls: int, repeats: int) -> list[dict]:
     args = (v.state.copy().view(np.uint32), np.full((n, len(host.wheel_dofs)), 0.3, np.float32), np.zeros(n, bool),
             np.zeros((n, 2 * v.state.shape[1]), np.uint32), np.zeros((n, len(host.wheel_dofs)), np.float32),
             np.zeros((n, len(host.bodies), 2), np.float32), np.zeros(n, bool))
-    step = lambda: sim_mujoco._step(host, 0, *args)
+    step = lambda host=host, args=args: sim_mujoco._step(host, 0, *args)
     full = _best(step, calls, repeats)
     host.views[0] = dataclasses.replace(v, batch=_NoStep())
     held = _best(step, calls, repeats)
@@ -66,7 +66,9 @@ def main():
   ap.add_argument("--calls", type=int, default=300)
   ap.add_argument("--repeats", type=int, default=5)
   args = ap.parse_args()
-  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}").strip()
+  os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}"
+  ).strip()
   rows = measure(args.config, args.devices, args.calls, args.repeats)
   data = dict(common.provenance(), config=args.config, devices=args.devices, rows=rows)
   print(f"wrote {common.write(common.ROOT / 'results' / 'bench' / f'host_step_{common.cpu_name()}.json', data)}")

@@ -70,14 +70,23 @@ def main(argv=None) -> None:
     seg = json.load(f)["segments"][0]
   default_run = {k: seg.get(k) for k in ("wall_s", "compile_and_first_chunk_s", "control_steps_per_s_after_first_chunk",
                                           "phases_s")}
-  env_venv = dict(env, PATH=f"{clone / '.venv' / 'bin'}:{env['PATH']}")  # `source .venv/bin/activate`, as the README says
+  env_venv = dict(
+    env, PATH=f"{clone / '.venv' / 'bin'}:{env['PATH']}"
+  )  # `source .venv/bin/activate`, as the README says
   steps += [timed(cmd, clone, env_venv) for cmd in first_steps]
   if args.fast_tier:
     steps.append(timed('.venv/bin/python -m pytest -q -m "not slow"', clone, env))
   if args.tests:
     steps.append(timed(setup[1], clone, env))
-  data = dict(common.provenance(), cloned_commit=cloned, load_average_before=load_before, load_average_after=os.getloadavg(),
-              clone_dir_mb=_mb(clone, exclude=".venv"), steps=steps, default_run_timing=default_run)
+  data = dict(
+    common.provenance(),
+    cloned_commit=cloned,
+    load_average_before=load_before,
+    load_average_after=os.getloadavg(),
+    clone_dir_mb=_mb(clone, exclude=".venv"),
+    steps=steps,
+    default_run_timing=default_run,
+  )
   path = common.write(args.out / f"newcomer_{common.cpu_name()}.json", data)
   shutil.rmtree(work, ignore_errors=True)
   print(f"wrote {path}")

@@ -19,7 +19,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx, rollout
 
-from pimax.chain import model as chain, step
+from pimax.chain import model as chain
+from pimax.chain import step
 from pimax.chain.params import ChainParams
 
 

@@ -22,6 +22,7 @@ STEPS = 400
 
 def _batch(robots: int, worlds: int, threads: int):
   from mujoco import batch as mj_batch
+
   from pimax import config
   from pimax.engine import sim_mujoco
   params = config.resolved_params(config.load(common.ROOT / "configs" / "paper.toml").physics_points()[0])
@@ -52,7 +53,9 @@ def _time(batches, pool=None) -> float:
 
 def main():
   for r, n in ((3, 4), (1, 4), (5, 1), (3, 8), (5, 16)):
-    print(f"{r} robots x {n} worlds: 1 thread {_time([_batch(r, n, 1)]):.0f} µs, 2 threads {_time([_batch(r, n, 2)]):.0f}")
+    print(
+      f"{r} robots x {n} worlds: 1 thread {_time([_batch(r, n, 1)]):.0f} µs, 2 threads {_time([_batch(r, n, 2)]):.0f}"
+    )
   serial = _time([_batch(3, 4, 1), _batch(1, 4, 1)])
   with ThreadPoolExecutor(1) as pool:
     concurrent = _time([_batch(3, 4, 1), _batch(1, 4, 1)], pool)

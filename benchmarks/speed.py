@@ -65,6 +65,7 @@ def _engine(exp, threads: int | None, devices: int | None = None):
   `machine.cpu_devices` picks (``devices`` to override), of those this process has; else (MJX)
   on every device."""
   import jax
+
   from pimax import machine
   from pimax.engine import api, program
   plan = api.make_plan(exp)
@@ -81,6 +82,7 @@ def engine_rate(exp, threads: int | None, chunks: int = 3, save: bool = True) ->
   """Build + compile + first chunk, the median of ``chunks`` timed chunks, one orbax save; and
   the experiment's wall time at its full length projected from them."""
   import jax
+
   from pimax.engine import checkpoint
   t0 = time.perf_counter()
   engine = _engine(exp, threads)
@@ -124,7 +126,7 @@ def physics_only(exp, threads: int | None, steps: int = 200) -> float:
   cmds = [rng.uniform(-1, 1, (steps + 100,) + v.ctrl.shape) * v.v_max for v, _ in views]
 
   def step(k):
-    for (v, n), c in zip(views, cmds):
+    for (v, n), c in zip(views, cmds, strict=False):
       v.ctrl[:] = c[k]
       v.batch.step(None, nstep=n)
   for k in range(100):
@@ -223,7 +225,12 @@ def main():
   ap.add_argument("--sections", default="default_run,single_run,paper_grid")
   ap.add_argument("--gpu", action="store_true", help="also the MJX-Warp grid and the crossover (a GPU host)")
   ap.add_argument("--threads", type=int, default=None, help="MuJoCo C threads (default: every core)")
-  ap.add_argument("--chunk", type=int, default=1000, help="control steps per timed chunk (a program call has a fixed cost: shipped files use 500 to 5000)")
+  ap.add_argument(
+    "--chunk",
+    type=int,
+    default=1000,
+    help="control steps per timed chunk (a program call has a fixed cost: shipped files use 500 to 5000)",
+  )
   ap.add_argument("--batches", default="32,256,1024,4096,16384")
   ap.add_argument("--robots", default="1,3,5")
   ap.add_argument("--out", type=pathlib.Path, default=None)

@@ -72,6 +72,7 @@ def _overlap(mine, others) -> float:
 
 def measure(config: str, devices: int, threads: int, steps: int, groups_per_step: int | None = None) -> dict:
   import jax
+
   from pimax import config as cfg
   from pimax.engine import sim_mujoco
   exp = cfg.load(common.ROOT / config, [f"chunk={steps}", f"steps={4 * steps}", f"checkpoint_every={4 * steps}",
@@ -117,15 +118,20 @@ def measure(config: str, devices: int, threads: int, steps: int, groups_per_step
     cb = np.array([c1 - c0 for c0, c1 in cs]) * 1e6
     bt = np.array([b1 - b0 for b0, b1 in batches.get(d, [])]) * 1e6
     steps_here = [cs[i:i + groups] for i in range(0, len(cs), groups)]
-    between = [(nxt[0][0] - cur[-1][1]) * 1e6 for cur, nxt in zip(steps_here, steps_here[1:])]
+    between = [(nxt[0][0] - cur[-1][1]) * 1e6 for cur, nxt in zip(steps_here, steps_here[1:], strict=False)]
     others = [iv for e, v in calls.items() if e != d for iv in v]
     own_gil = sum(b - a for a, b in gil[d])
     shared = _overlap(gil[d], [iv for e, v in gil.items() if e != d for iv in v])
     gil_all += own_gil
     gil_shared += shared
-    per_dev[str(d)] = dict(callbacks=len(cs), callback_us=float(cb.mean()), batch_us=float(bt.mean()) if len(bt) else 0.0,
-                           gil_us=float(own_gil / len(cs) * 1e6), between_us=float(np.median(between)) if between else None,
-                           overlap=float(_overlap(cs, others) / max(sum(c1 - c0 for c0, c1 in cs), 1e-12)))
+    per_dev[str(d)] = dict(
+      callbacks=len(cs),
+      callback_us=float(cb.mean()),
+      batch_us=float(bt.mean()) if len(bt) else 0.0,
+      gil_us=float(own_gil / len(cs) * 1e6),
+      between_us=float(np.median(between)) if between else None,
+      overlap=float(_overlap(cs, others) / max(sum(c1 - c0 for c0, c1 in cs), 1e-12)),
+    )
   row = dict(config=config, runs=len(exp.runs()), devices=devices, threads=threads, steps=steps, groups=groups,
              us_per_control_step=wall / steps * 1e6, per_device=per_dev,
              gil_wait_share=float(gil_shared / gil_all) if gil_all else 0.0)
@@ -145,10 +151,13 @@ def main():
   ap.add_argument("--threads", type=int, default=None, help="MuJoCo C threads in all (default: every core)")
   ap.add_argument("--steps", type=int, default=200, help="control steps of the timed chunk")
   args = ap.parse_args()
-  from pimax import config as cfg, machine
+  from pimax import config as cfg
+  from pimax import machine
   threads = args.threads or machine.usable_cores()
   devices = args.devices or machine.cpu_devices(len(cfg.load(common.ROOT / args.config).runs()), threads)
-  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
+  os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}"
+  ).strip()
   row = measure(args.config, devices, threads, args.steps)
   data = dict(common.provenance(), rows=[row])
   print(f"wrote {common.write(common.ROOT / 'results' / 'bench' / f'step_timeline_{common.cpu_name()}.json', data)}")

@@ -28,6 +28,7 @@ from benchmarks import common
 
 def _batch(robots: int, worlds: int, threads: int):
   from mujoco import batch as mj_batch
+
   from pimax import config
   from pimax.engine import sim_mujoco
   params = config.resolved_params(config.load(common.ROOT / "configs" / "paper.toml").physics_points()[0])

@@ -9,6 +9,7 @@ import os
 import pathlib
 import shlex
 import sys
+from typing import Any
 
 from pimax.cli_args import build as _parser
 
@@ -41,7 +42,9 @@ def main(argv=None) -> int:
   args, extra = parser.parse_known_args(argv)
   args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed, for what a command records
   if extra:  # unknown options are the subcommand's to name, with its own usage
-    sub = next(a for a in parser._actions if a.dest == "cmd").choices[args.cmd]
+    choices = next(a for a in parser._actions if a.dest == "cmd").choices
+    assert isinstance(choices, dict)  # the subparsers action: {name: its parser}
+    sub = choices[args.cmd]
     sub.error(f"unrecognized arguments: {' '.join(extra)}")
   # Figures are files: matplotlib draws without a display (the one place the backend is chosen;
   # as an environment default, so that it costs no import and a user's own choice stands).
@@ -93,10 +96,7 @@ def _again(path: pathlib.Path) -> str:
 
 def _dispatch(args) -> int:
   """The subcommand's handler (`_run`, `_resume`, ...): each imports only what it needs."""
-  handler = _COMMANDS.get(args.cmd)
-  if handler is None:
-    raise CliError(f"unknown command {args.cmd!r}")
-  return handler(args)
+  return _COMMANDS[args.cmd](args)  # argparse admits only the commands it was built with
 
 
 def _run(args) -> int:
@@ -179,7 +179,9 @@ def _report(args) -> int:
   for f in out["findings"]:
     print(f"{'HELD    ' if f['held'] else 'NOT HELD'}  {f['finding']}  ({f['summary']})")
   for g in out["geometry"]:
-    print(f"{'HELD    ' if g['held_holm'] else 'NOT HELD'}  {g['finding']}  (p {g['p_value']:.2g}, Holm {g['p_holm']:.2g})")
+    print(
+      f"{'HELD    ' if g['held_holm'] else 'NOT HELD'}  {g['finding']}  (p {g['p_value']:.2g}, Holm {g['p_holm']:.2g})"
+    )
   differ = [r for r in out["against"] if r["p_holm"] is not None and r["p_holm"] < 0.05]
   if out["against"]:
     print(f"against {args.against}: {len(out['against'])} comparisons, {len(differ)} differ under Holm"
@@ -268,7 +270,18 @@ def _tabular(args) -> int:
   return 0
 
 
-_COMMANDS = {"run": _run, "resume": _resume, "analyze": _analyze, "report": _report, "animate": _animate, "slim": _slim, "migrate": _migrate, "join": _join, "optimum": _optimum, "tabular": _tabular}
+_COMMANDS = {
+  "run": _run,
+  "resume": _resume,
+  "analyze": _analyze,
+  "report": _report,
+  "animate": _animate,
+  "slim": _slim,
+  "migrate": _migrate,
+  "join": _join,
+  "optimum": _optimum,
+  "tabular": _tabular,
+}
 
 
 def check_threads(threads: int | None) -> None:
@@ -318,8 +331,8 @@ def check_out(out: pathlib.Path, exp, locked: bool = False) -> None:
     raise CliError(f"--out {out}: not empty and not a results directory; choose another --out")
   try:
     theirs = json.loads(f.read_text()).get("experiment", {})
-  except json.JSONDecodeError:
-    raise CliError(f"--out {out}: holds an unreadable config.json; choose another --out")
+  except json.JSONDecodeError as e:
+    raise CliError(f"--out {out}: holds an unreadable config.json; choose another --out") from e
   changed = config.diff(theirs, exp.to_dict())
   if changed:
     raise CliError(f"--out {out}: holds results of another experiment ({'; '.join(changed[:3])}"
@@ -337,6 +350,7 @@ def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = Fa
   SIGTERM, in any phase, ends it with exit code 130 or 143 and the step that is safe
   (`pimax.stopper`: at the end of the chunk once the run is under way)."""
   import logging
+
   from pimax import stopper
   # orbax logs each failure of its threads with a traceback (absl); pimax says what failed in one
   # line (`checkpoint.save_failed`) and what is saved.
@@ -364,7 +378,7 @@ def _maybe_distributed():
   if os.environ.get("PIMAX_DISTRIBUTED", "0") != "1":
     return
   import jax
-  kw = {}
+  kw: dict[str, Any] = {}
   if "JAX_COORDINATOR_ADDRESS" in os.environ:
     kw["coordinator_address"] = os.environ["JAX_COORDINATOR_ADDRESS"]
   for env, key in (("JAX_NUM_PROCESSES", "num_processes"), ("JAX_PROCESS_ID", "process_id")):
@@ -388,8 +402,13 @@ def _table(plan, rows, timing, out: pathlib.Path) -> None:
   print(head)
   for c in plan.cohorts:
     rs = [r for r in rows if r["cohort"] == c.index]
-    col = lambda k: np.array([float(r[k]) for r in rs], float)
-    pi, mm, null, wc = col("intrinsic_pi_final"), col("recorded_pi_mm"), col("recorded_pi_mm_null"), col("windowed_coverage_mean")
+    col = lambda k, rs=rs: np.array([float(r[k]) for r in rs], float)
+    pi, mm, null, wc = (
+      col("intrinsic_pi_final"),
+      col("recorded_pi_mm"),
+      col("recorded_pi_mm_null"),
+      col("windowed_coverage_mean"),
+    )
     print(f"{c.label:<9}{len(rs):>5}  {stats.mean_sd(pi):>15}  {np.nanmean(pi) / rs[0]['intrinsic_pi_bound']:>8.0%}  "
           f"{stats.mean_sd(mm):>16}  {np.nanmean(null):>6.2f}  {stats.mean_sd(wc):>13}")
   print("bits; ± is the standard deviation over seeds (ddof 1, as in report.md); 'of bound' is the mean "

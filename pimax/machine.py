@@ -10,6 +10,7 @@ import os
 import platform
 import re
 import subprocess
+from typing import Any
 
 # The instruction-set flags that decide how fast MuJoCo and XLA's CPU code runs.
 FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_fp16", "amx_tile", "sse4_2")
@@ -22,8 +23,8 @@ def usable_cores() -> int:
 
 def cpu() -> dict:
   """Model, logical CPUs, the cores this process may use, caches and the vector flags."""
-  info = dict(model=platform.processor() or platform.machine(), logical_cpus=os.cpu_count(),
-              usable_cpus=usable_cores())
+  info: dict[str, Any] = dict(model=platform.processor() or platform.machine(), logical_cpus=os.cpu_count(),
+                              usable_cpus=usable_cores())
   try:
     text = open("/proc/cpuinfo").read()
     m = re.search(r"^model name\s*:\s*(.+)$", text, re.M)

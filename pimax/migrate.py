@@ -25,6 +25,7 @@ import pathlib
 from pimax import config as cfg
 from pimax.results.files import RETIRED, NotResults, atomic_text, needs_migration, read_timing
 
+
 def migrated(meta: dict, timing: dict | None) -> dict:
   """config.json ``meta`` as this pimax writes it (module docstring)."""
   meta = json.loads(json.dumps(meta))  # a deep copy
@@ -70,7 +71,7 @@ def migrate(d: pathlib.Path) -> list[tuple[pathlib.Path, list[str]]]:
     lacks = needs_migration(meta)
     if not lacks:
       continue
-    t = f.parent / "timing.json"
+    f.parent / "timing.json"
     new = migrated(meta, read_timing(f.parent))
     atomic_text(f, cfg.dumps(new))
     done.append((f, lacks))

@@ -174,6 +174,7 @@ def _split_family(delta, eta, floor):
   """The same for a factor pair (2, b, b): alpha = combined_policy(alpha_l, alpha_r), each
   factor stepped by its own gradient."""
   import jax
+
   from pimax import maps, rule
   jf = lambda lr: rule.j_of(delta, maps.combined_policy(lr[0], lr[1]))
   grad = jax.grad(jf)
@@ -221,8 +222,9 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_step
   ``ratios``, every start's (local maximum / j_best), for the figures and optimum_starts.npz."""
   import jax
   import jax.numpy as jnp
-  from pimax import maps, rule
   from tqdm import tqdm
+
+  from pimax import maps, rule
 
   # Every run's controller c of a cohort ascends at once (vmap over their models): on a CPU
   # one ascent's small operations cost more in dispatch than in arithmetic.

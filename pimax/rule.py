@@ -36,7 +36,7 @@ class LearnerState:
   n: jax.Array  # () int32: number of updates so far
   n_sa: jax.Array  # (S, A) int32: visits of each (s, a) row
 
-  def replace(self, **kw) -> "LearnerState":
+  def replace(self, **kw) -> LearnerState:
     return dataclasses.replace(self, **kw)
 
   @property
@@ -137,10 +137,10 @@ def update(state: LearnerState, s, a, s_next, eta, floor=1e-6, active=True, grad
     eta: scalar array, the policy step size eta_k for k = state.n + 1.
     floor: lower clamp for alpha entries before each row is renormalised.
     active: bool scalar; where False the controller absorbs nothing and the state is returned
-      unchanged (a frozen run).
+      unchanged (a frozen run). Applied to the one delta row the update touches, so a batch of
+      mostly active controllers costs no select over every delta entry.
     gradient: static, "paper" (F with p held fixed, the study's rule) or "exact" (dJ/dalpha
-      through the stationary distribution of the model chain; `exact_gradient`). Applied to the one delta row the update touches, so a batch
-      of mostly active controllers costs no select over every delta entry.
+      through the stationary distribution of the model chain; `exact_gradient`).
 
   Returns:
     The updated LearnerState. The gradient uses the updated p and delta and

@@ -19,9 +19,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("MPLBACKEND", "Agg")  # as the command line sets it: figures are files
 
-import pimax  # noqa: E402,F401 (before JAX: its XLA CPU flags, as the command line has them)
 import pytest  # noqa: E402
 
+import pimax  # noqa: E402,F401 (before JAX: its XLA CPU flags, as the command line has them)
 from tests.helpers import TOY, cli_run, toml  # noqa: E402
 
 

@@ -52,7 +52,7 @@ def assert_trees_equal(a, b, path=""):
       assert_trees_equal(a[k], b[k], f"{path}/{k}")
   elif isinstance(a, (list, tuple)):
     assert len(a) == len(b), path
-    for i, (x, y) in enumerate(zip(a, b)):
+    for i, (x, y) in enumerate(zip(a, b, strict=False)):
       assert_trees_equal(x, y, f"{path}[{i}]")
   else:
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
@@ -111,9 +111,11 @@ def signal_once_running(config_path, out, sigs, extra=(), timeout=300):
         grew.notify_all()
   reader = threading.Thread(target=read, daemon=True)
   reader.start()
-  for i, (text, sig) in enumerate(zip([b"compiled in", *[b"stopping at the end of this chunk"] * len(sigs)], sigs)):
+  for i, (text, sig) in enumerate(
+    zip([b"compiled in", *[b"stopping at the end of this chunk"] * len(sigs)], sigs, strict=False)
+  ):
     with grew:
-      if not grew.wait_for(lambda: b"".join(err).count(text) > (i > 1), timeout):
+      if not grew.wait_for(lambda text=text, i=i: b"".join(err).count(text) > (i > 1), timeout):
         proc.kill()
         raise AssertionError(f"the run never said {text!r}: " + b"".join(err).decode())
     os.kill(proc.pid, sig)
@@ -129,9 +131,10 @@ SIGKILL, SIGINT, SIGTERM = signal.SIGKILL, signal.SIGINT, signal.SIGTERM
 def host_saveable(engine, state) -> list[dict]:
   """`to_saveable` as NumPy, the real runs of each cohort only."""
   import jax
+
   from pimax.engine import sharding
   saved = sharding.host(engine.to_saveable(state))
-  return [jax.tree.map(lambda x: x[:c.size], sv) for c, sv in zip(engine.plan.cohorts, saved)]
+  return [jax.tree.map(lambda x, n=c.size: x[:n], sv) for c, sv in zip(engine.plan.cohorts, saved, strict=False)]
 
 
 def noisy_identity_max_pi(n: int, noise: float) -> float:

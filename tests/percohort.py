@@ -23,11 +23,12 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from pimax import config as cfg, maps, rule, schedules
-from pimax.engine import layout, metrics as M
+from pimax import config as cfg
+from pimax import maps, rule, schedules
+from pimax.engine import layout
+from pimax.engine import metrics as M
 from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block
 from pimax.engine.plan import CohortSpec
-
 
 
 @jax.tree_util.register_dataclass
@@ -69,7 +70,7 @@ class RunState:
   traj_tail: jax.Array  # (tail, 2) float32 centre position, last traj_tail steps
   record: jax.Array  # (record, 2 r) uint8 record_bins-bin wheel sensors, last record_window steps
 
-  def replace(self, **kw) -> "RunState":
+  def replace(self, **kw) -> RunState:
     return dataclasses.replace(self, **kw)
 
 
@@ -127,7 +128,7 @@ def learn(spec: CohortSpec, exp: cfg.Experiment, params: RunParams, st: RunState
     learner = st.learner
   else:
     eta = schedules.eta(params.schedule, st.learner.n[0] + 1, params.eta0, params.eta_min, params.k0)
-    learner = blocked(lambda l, s, a, t: rule.update(l, s, a, t, eta, params.floor, gradient=exp.learning.gradient),
+    learner = blocked(lambda ls, s, a, t: rule.update(ls, s, a, t, eta, params.floor, gradient=exp.learning.gradient),
                       rule_block(spec.n_states))(st.learner, st.s, a, s_next)
   keep = lambda new, old: jax.tree.map(lambda x, y: jnp.where(failed, y, x), new, old)
   t = st.t
@@ -165,10 +166,13 @@ def log(spec: CohortSpec, exp: cfg.Experiment, st: RunState) -> RunState:
   li = st.t // m.log_every - 1
   ok = st.failed_at < 0
   pi = blocked(rule.intrinsic_pi, rule_block(spec.n_states))(st.learner)
-  j = blocked(lambda l: rule.j_of(l.delta, l.alpha), rule_block(spec.n_states))(st.learner)
+  j = blocked(lambda ls: rule.j_of(ls.delta, ls.alpha), rule_block(spec.n_states))(st.learner)
   entropy = lambda counts: blocked(M.entropy_of_counts, RUN_BLOCK)(counts[None])[0]
-  st = st.replace(pi_log=st.pi_log.at[li].set(jnp.where(ok, pi, jnp.nan)), j_log=st.j_log.at[li].set(jnp.where(ok, j, jnp.nan)),
-                  cov_log=st.cov_log.at[li].set(jnp.where(ok, entropy(st.cov_counts), jnp.nan)))
+  st = st.replace(
+    pi_log=st.pi_log.at[li].set(jnp.where(ok, pi, jnp.nan)),
+    j_log=st.j_log.at[li].set(jnp.where(ok, j, jnp.nan)),
+    cov_log=st.cov_log.at[li].set(jnp.where(ok, entropy(st.cov_counts), jnp.nan)),
+  )
   end = (st.t % m.coverage_window) == 0
   wi = jnp.clip(st.t // m.coverage_window - 1, 0, z.windows - 1)
   h = entropy(st.win_counts)

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from pimax.chain import model as chain, step
+from pimax.chain import model as chain
+from pimax.chain import step
 from pimax.chain.params import ChainParams
 from tests import probe
 from tests.sanity import sanity
@@ -211,7 +212,7 @@ def test_chains_sharing_a_world_never_touch_each_other():
   assert world.npair == 6 * 9 and world.nu == 18
   together = _c_trajectory(world, (1, 3, 5), np.concatenate(acts, axis=1))
   lo = 0
-  for n, a in zip((1, 3, 5), acts):
+  for n, a in zip((1, 3, 5), acts, strict=False):
     alone = _c_trajectory(chain.build(n, P), (n,), a)
     np.testing.assert_allclose(together[:, lo:lo + n], alone, atol=1e-6)
     lo += n

@@ -8,8 +8,16 @@ import sys
 import pytest
 
 import pimax
-from tests.helpers import (DEFAULT, ROOT, SIGINT, SIGTERM, assert_same_results, cli_run, interrupt_after_checkpoint,
-                           signal_once_running)
+from tests.helpers import (
+  DEFAULT,
+  ROOT,
+  SIGINT,
+  SIGTERM,
+  assert_same_results,
+  cli_run,
+  interrupt_after_checkpoint,
+  signal_once_running,
+)
 
 
 def _one_line_error(proc, text):
@@ -62,13 +70,21 @@ def test_a_bad_output_path_is_refused_in_one_line(case, tmp_path):
   (tmp_path / "other" / "config.json").write_text(json.dumps(dict(experiment=dict(name="other", seeds=99))))
   out = {"file": tmp_path / "f", "under-file": tmp_path / "f" / "run", "foreign-dir": tmp_path / "foreign",
          "other-experiment": tmp_path / "other"}[case]
-  want = {"file": "is a file, not a directory", "under-file": "is a file, not a directory",
-          "foreign-dir": "not empty and not a results directory", "other-experiment": "holds results of another experiment"}
+  want = {
+    "file": "is a file, not a directory",
+    "under-file": "is a file, not a directory",
+    "foreign-dir": "not empty and not a results directory",
+    "other-experiment": "holds results of another experiment",
+  }
   _one_line_error(cli_run("run", DEFAULT, "--out", out), want[case])
-  assert (tmp_path / "f").read_text() == "x" and sorted(p.name for p in (tmp_path / "foreign").iterdir()) == ["notes.txt"]
+  assert (tmp_path / "f").read_text() == "x" and sorted(p.name for p in (tmp_path / "foreign").iterdir()) == [
+    "notes.txt"
+  ]
 
 
-@pytest.mark.parametrize("args,text", [
+@pytest.mark.parametrize(
+  "args,text",
+  [
     (["report", "nowhere"], "nowhere: no such directory, not a results directory"),
     (["resume", "nowhere"], "not a results directory"),
     (["analyze", "nowhere"], "not a results directory"),
@@ -82,8 +98,12 @@ def test_a_bad_output_path_is_refused_in_one_line(case, tmp_path):
     (["run", str(ROOT / "configs")], "is a directory; name one of its files, e.g."),
     (["run", str(ROOT / "tests")], "is a directory, not an experiment file (TOML)"),
     (["run", DEFAULT, "--set", "seed=3"], "seed: unknown key (did you mean 'seeds'?)"),
-    (["run", DEFAULT, "--set", "physics.torque_limt=1"], "physics.torque_limt: unknown key (did you mean 'torque_limit'?)"),
-])
+    (
+      ["run", DEFAULT, "--set", "physics.torque_limt=1"],
+      "physics.torque_limt: unknown key (did you mean 'torque_limit'?)",
+    ),
+  ],
+)
 def test_missing_inputs_are_one_line_errors(args, text, tmp_path):
   """Run from an empty directory (configs named by absolute path), so nothing a user has
   in results/ changes the answer."""
@@ -303,6 +323,7 @@ def test_ctrl_c_while_the_results_are_written_is_finished_by_resume(long_toy, tm
 def test_the_ctrl_c_watch_undoes_itself(tmp_path):
   """`stopper.watch` takes SIGINT, SIGTERM and the wakeup fd; its undo puts all back as they were."""
   import signal
+
   from pimax import stopper
   before = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
   undo = stopper.watch(tmp_path, 10)

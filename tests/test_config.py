@@ -7,7 +7,6 @@ import pytest
 
 from pimax import config
 from pimax.engine import plan as plan_mod
-
 from tests.helpers import ROOT
 
 SHIPPED = sorted((ROOT / "configs").glob("*.toml")) + sorted((ROOT / "sweeps").glob("*.toml"))
@@ -126,7 +125,9 @@ def test_metrics_windows_are_derived_where_a_file_leaves_them():
   assert exp.metrics.log_every == 500 and exp.metrics.coverage_window == 1000
   exp = config.from_dict(dict(steps=10_000, chunk=5000))
   assert exp.metrics.log_every == 1000 and exp.metrics.coverage_window == 1000
-  exp = config.from_dict(dict(steps=300, chunk=300, checkpoint_every=300, metrics=dict(log_every=300)))  # what a file sets stays
+  exp = config.from_dict(
+    dict(steps=300, chunk=300, checkpoint_every=300, metrics=dict(log_every=300))
+  )  # what a file sets stays
   assert exp.metrics.log_every == 300 and exp.metrics.coverage_window == 300
 
 

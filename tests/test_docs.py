@@ -18,7 +18,9 @@ def _tracked() -> set[str]:
   except (OSError, subprocess.CalledProcessError):
     pytest.skip("not a git checkout")
   files = set(out.splitlines())
-  dirs = {str(pathlib.PurePosixPath(f).parents[i]) for f in files for i in range(len(pathlib.PurePosixPath(f).parts) - 1)}
+  dirs = {
+    str(pathlib.PurePosixPath(f).parents[i]) for f in files for i in range(len(pathlib.PurePosixPath(f).parts) - 1)
+  }
   return files | dirs
 
 

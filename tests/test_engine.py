@@ -13,7 +13,16 @@ from pimax import config, results
 from pimax.chain import meta as chain_meta
 from pimax.engine import api, branch, checkpoint, program
 from tests import helpers
-from tests.helpers import ROOT, SIGKILL, TOY, assert_same_results, assert_trees_equal, cli_run, interrupt_after_checkpoint, npz
+from tests.helpers import (
+  ROOT,
+  SIGKILL,
+  TOY,
+  assert_same_results,
+  assert_trees_equal,
+  cli_run,
+  interrupt_after_checkpoint,
+  npz,
+)
 
 
 def _ckpt(out, step):
@@ -294,15 +303,17 @@ def test_a_world_that_blows_up_freezes_its_runs_and_leaves_the_others(simulator,
       else:
         assert clean[c].failed_at[j] == -1 == bad[c].failed_at[j]
         for k in ("learner", "physics", "pi_log", "record", "cov_counts"):
-          assert_trees_equal(jax.tree.map(lambda x: x[j], getattr(bad[c], k)), jax.tree.map(lambda x: x[j], getattr(clean[c], k)), k)
+          assert_trees_equal(jax.tree.map(lambda x, j=j: x[j], getattr(bad[c], k)),
+                             jax.tree.map(lambda x, j=j: x[j], getattr(clean[c], k)), k)
 
 
 def test_a_checkpoint_written_before_savedcohort_restores_and_resumes(tmp_path):
   """tests/data/checkpoint-v2: a toy run's checkpoint at step 200 of 400, written by pimax before
   the saved state became a `SavedCohort` (the orbax tree of dicts is unchanged): it restores,
   field for field, and `pimax resume` runs it to the end."""
-  from pimax.engine.saved import SavedCohort
   import shutil
+
+  from pimax.engine.saved import SavedCohort
   d = tmp_path / "old"
   shutil.copytree(ROOT / "tests" / "data" / "checkpoint-v2", d)
   step, saved = checkpoint.restore_host(d)

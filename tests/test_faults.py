@@ -246,15 +246,27 @@ def test_a_read_only_out_is_one_line(tmp_path):
 # --------------------------------------------------------------------------------- bad inputs
 
 
-@pytest.mark.parametrize("sets,text", [
-    (["robots=[70]"], "robots=70: a straight chain of 70 is 8.38 m long, longer than the 8 m arena "
-                      "(physics.arena_side); allowed are robots <= 66 there"),
+@pytest.mark.parametrize(
+  "sets,text",
+  [
+    (
+      ["robots=[70]"],
+      "robots=70: a straight chain of 70 is 8.38 m long, longer than the 8 m arena "
+      "(physics.arena_side); allowed are robots <= 66 there",
+    ),
     (["seeds=[4294967296]"], "seeds: 4294967296 is beyond uint32; allowed are seeds 0 to 4,294,967,295"),
     (["steps=1_000_000_000_000", "chunk=1000"], "must be < 2^31"),
-    (["steps=1_000_000_000", "chunk=1000", "metrics.log_every=10"], "steps=1,000,000,000: its arrays would need about "),
-    (["checkpoint_every=8000"], "keep_period=500000: must be a multiple of checkpoint_every=8000; add --set "
-                                "keep_period=504000 (the nearest multiple above) or --set keep_period=0"),
-])
+    (
+      ["steps=1_000_000_000", "chunk=1000", "metrics.log_every=10"],
+      "steps=1,000,000,000: its arrays would need about ",
+    ),
+    (
+      ["checkpoint_every=8000"],
+      "keep_period=500000: must be a multiple of checkpoint_every=8000; add --set "
+      "keep_period=504000 (the nearest multiple above) or --set keep_period=0",
+    ),
+  ],
+)
 def test_bad_values_are_one_line_before_jax(sets, text, tmp_path):
   args = [a for s in sets for a in ("--set", s)]
   code = ("import sys; from pimax import cli; "

@@ -35,7 +35,7 @@ def test_on_mujoco_a_run_is_bitwise_the_same_alone_or_beside_others():
   assert_trees_equal(alone, together)
   assert_trees_equal(s_alone, s_together)
   _, wide, _ = _advance(fuse="length", seeds=[0, 1, 7, 9])
-  for a, b in zip(together, wide):
+  for a, b in zip(together, wide, strict=False):
     assert_trees_equal(a, b.runs(2))
 
 
@@ -45,7 +45,7 @@ def test_on_mujoco_one_world_of_several_chains_is_honoured():
   engine, world, _ = _advance(fuse="world")
   assert engine.plan.layout()["worlds"] == [dict(chains=[1, 2], cohorts=[["1-2/b3"], ["2-4/b3"]], batch=2)]
   _, length, _ = _advance(fuse="length")
-  for a, b in zip(world, length):
+  for a, b in zip(world, length, strict=False):
     np.testing.assert_array_equal(a.s, b.s)  # the discrete path is the same
     np.testing.assert_allclose(np.ascontiguousarray(a.physics).view(np.float64),
                                np.ascontiguousarray(b.physics).view(np.float64), atol=1e-6)
@@ -70,7 +70,7 @@ def test_mjx_one_world_computes_the_runs_of_a_batch_per_chain_length(mjx_by_fuse
   counts) is the same; a 30-bin record sample on a bin edge may fall in the neighbouring bin."""
   _, ref, ref_streams = mjx_by_fuse["length"]
   _, got, streams = mjx_by_fuse["world"]
-  for c, (a, b) in enumerate(zip(ref, got)):
+  for c, (a, b) in enumerate(zip(ref, got, strict=False)):
     np.testing.assert_allclose(a.physics, b.physics, rtol=1e-3, atol=1e-3, err_msg=str(c))
     for k in ("s", "cov_counts", "failed_at"):
       np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=f"{c} {k}")
@@ -88,7 +88,7 @@ def test_mjx_one_layout_is_bitwise_its_own_rerun(mjx_by_fuse):
   engine, first, _ = mjx_by_fuse["world"]
   state, _ = engine.advance(engine.init())
   again = helpers.host_saveable(engine, state)
-  for a, b in zip(first, again):
+  for a, b in zip(first, again, strict=False):
     for k in ("physics", "s", "pi_log", "record"):
       np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
 
@@ -103,7 +103,7 @@ def _saved(threads=None, **kw):
   state = engine.init()
   for _ in range(2):
     state, _ = engine.advance(state)
-  return {c.label: sv for c, sv in zip(engine.plan.cohorts, helpers.host_saveable(engine, state))}
+  return {c.label: sv for c, sv in zip(engine.plan.cohorts, helpers.host_saveable(engine, state), strict=False)}
 
 
 @pytest.mark.slow

@@ -1,6 +1,7 @@
 """The package's import graph (every import, at the top of a module or inside a function, read
-with `ast`): no cycle, the results layer a leaf, the report above the results and beside the
-engine, and the report and animation commands free of JAX."""
+with `ast`; not those under `if TYPE_CHECKING:`, which run only for a type checker): no cycle,
+the results layer a leaf, the report above the results and beside the engine, and the report
+and animation commands free of JAX."""
 
 import ast
 import pathlib
@@ -19,6 +20,19 @@ def _module(path: pathlib.Path) -> str:
   return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def _runtime_nodes(tree: ast.AST):
+  """Every node of ``tree`` but those under `if TYPE_CHECKING:`."""
+  todo = [tree]
+  while todo:
+    node = todo.pop()
+    yield node
+    for child in ast.iter_child_nodes(node):
+      if isinstance(child, ast.If) and isinstance(child.test, ast.Name) and child.test.id == "TYPE_CHECKING":
+        todo += child.orelse
+      else:
+        todo.append(child)
+
+
 def _graph() -> dict:
   """module -> the pimax modules it imports (a `from pimax.x import y` counts pimax.x.y where
   that is a module, else pimax.x)."""
@@ -26,7 +40,7 @@ def _graph() -> dict:
   graph = {}
   for name, path in files.items():
     deps = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in _runtime_nodes(ast.parse(path.read_text())):
       if isinstance(node, ast.Import):
         deps |= {a.name for a in node.names if a.name.startswith("pimax")}
       elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("pimax"):

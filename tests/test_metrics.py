@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pimax.engine import finals as F, metrics as M
+from pimax.engine import finals as F
+from pimax.engine import metrics as M
 
 
 def _entropy(counts):
@@ -109,7 +110,7 @@ def _reference_pi(x, size):
   from collections import Counter
   a, b = x[:-1].tolist(), x[1:].tolist()
   n = len(a)
-  ca, cb, cab = Counter(a), Counter(b), Counter(zip(a, b))
+  ca, cb, cab = Counter(a), Counter(b), Counter(zip(a, b, strict=False))
   return math.fsum(k / n * math.log2(k * n / (ca[i] * cb[j])) for (i, j), k in cab.items())
 
 

@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 from pimax import config, results
-from pimax.chain import model as chain_model, step as chain_step
-from pimax.engine import api, checkpoint, layout, plan as plan_mod, program, runs
+from pimax.chain import model as chain_model
+from pimax.chain import step as chain_step
+from pimax.engine import api, checkpoint, layout, program, runs
+from pimax.engine import plan as plan_mod
 from tests import helpers, percohort, probe
 from tests.helpers import TOY, assert_trees_equal, cli_run, npz
 
@@ -52,7 +54,7 @@ def test_flat_learning_is_bitwise_the_per_cohort_step(gradient):
   st, (cmds, actions) = jax.jit(lambda st, xs: jax.lax.scan(flat_step, st, xs))(st0, (sensors, centre, bad,
                                                                                        jnp.arange(T)))
   got = runs.to_cohorts(flat, st)
-  for pl, spec in zip(flat.places, plan.cohorts):
+  for pl, spec in zip(flat.places, plan.cohorts, strict=False):
     p = percohort.RunParams(**{k: jnp.asarray(v) for k, v in percohort.run_params(spec).items()})
     w0 = int(flat.run_wheel_lo[pl.run_lo])
     sens = sensors[:, w0:w0 + pl.runs * 2 * spec.robots].reshape(T, pl.runs, 2 * spec.robots)
@@ -66,7 +68,7 @@ def test_flat_learning_is_bitwise_the_per_cohort_step(gradient):
                         lambda q: q, rs)
       return rs, (cmd, a)
 
-    rs0 = jax.vmap(lambda pp, x: percohort.init(spec, exp, pp, x))(p, sens[0])
+    rs0 = jax.vmap(lambda pp, x, spec=spec: percohort.init(spec, exp, pp, x))(p, sens[0])
     rs, (ref_cmd, ref_a) = jax.jit(lambda rs, xs: jax.lax.scan(ref_step, rs, xs))(rs0, (sens, pos, bd, jnp.arange(T)))
     mine = got[pl.cohort]
     for k in ("s", "t", "failed_at", "pi_log", "j_log", "cov_counts", "cov_log", "win_counts", "win_log", "traj_head",
@@ -259,8 +261,9 @@ def test_a_branch_from_an_mjx_parent_into_a_c_child(tmp_path):
 @pytest.mark.parametrize("dtype", ["uint8", "uint16", "uint32", "uint64"])
 def test_the_unrolled_threefry_gives_jaxs_bits_at_every_width(dtype):
   """random_bits at 8, 16 and 64 bits too (64 under x64, scoped to this test)."""
-  from pimax import prng
   import contextlib
+
+  from pimax import prng
   ctx = jax.enable_x64(True) if dtype == "uint64" else contextlib.nullcontext()
   with ctx:
     for seed in (0, 3, 2**31 + 5):

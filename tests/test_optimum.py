@@ -54,6 +54,7 @@ def _ends(delta, starts: int, seed: int = 0):
   """Endpoints, their J, and whether each converged, of the full family's ascent from random starts."""
   import jax
   import jax.numpy as jnp
+
   from pimax import rule
   n_s, n_a = delta.shape[:2]
   a0 = jnp.asarray(optimum._dirichlet(np.random.default_rng(seed), (starts, n_s, n_a)))

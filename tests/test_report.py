@@ -4,16 +4,16 @@ figures by what they plot, and analyze, report, animate and the incremental
 
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from types import SimpleNamespace
 
 from pimax import config, results
-from pimax.engine.finals import Finals
-from pimax.rule import LearnerState
 from pimax.engine import api
+from pimax.engine.finals import Finals
 from pimax.report import against, animate, figures, report, stats
+from pimax.rule import LearnerState
 from tests.helpers import TOY, npz
 
 LOGS = 4
@@ -56,13 +56,25 @@ def _synthetic(d, *, rise=True, single_pi=1.95, split_cov=3.0, combined_cov=2.0,
       last = np.where(late, first - 0.01, last)
     pi = np.linspace(first, last, LOGS).T[:, :, None].repeat(C, -1).astype(np.float32)
     cov = (split_cov if c.control == "split" else combined_cov) + 0.05 * rng.standard_normal((n, LOGS))
-    saved.append(SimpleNamespace(  # what results.write reads of a SavedCohort
-        pi_log=pi, j_log=pi, cov_log=np.full((n, LOGS), 5.0, np.float32), win_log=cov.astype(np.float32),
-        traj_head=rng.uniform(-1, 1, (n, 10, 2)).astype(np.float32), traj_tail=rng.uniform(-2, 2, (n, 10, 2)).astype(np.float32),
-        cov_counts=np.ones((n, 400), np.int32), failed_at=np.full(n, -1, np.int32),
-        learner=LearnerState(alpha=np.full((n, C, S, S), 1.0 / S, np.float32), p=np.full((n, C, S), 1.0 / S),
-                             delta=np.full((n, C, S, S, S), 1.0 / S), n=np.full((n, C), 400),
-                             n_sa=np.zeros((n, C, S, S), np.int32))))
+    saved.append(
+      SimpleNamespace(  # what results.write reads of a SavedCohort
+        pi_log=pi,
+        j_log=pi,
+        cov_log=np.full((n, LOGS), 5.0, np.float32),
+        win_log=cov.astype(np.float32),
+        traj_head=rng.uniform(-1, 1, (n, 10, 2)).astype(np.float32),
+        traj_tail=rng.uniform(-2, 2, (n, 10, 2)).astype(np.float32),
+        cov_counts=np.ones((n, 400), np.int32),
+        failed_at=np.full(n, -1, np.int32),
+        learner=LearnerState(
+          alpha=np.full((n, C, S, S), 1.0 / S, np.float32),
+          p=np.full((n, C, S), 1.0 / S),
+          delta=np.full((n, C, S, S, S), 1.0 / S),
+          n=np.full((n, C), 400),
+          n_sa=np.zeros((n, C, S, S), np.int32),
+        ),
+      )
+    )
     rec = 3.0 + 0.1 * rng.standard_normal((n, c.robots))
     finals.append(Finals(rec, rec + 0.01, np.full((n, c.robots, 3), 0.05), np.full((n, c.robots, 3), 0.01)))
   results.write(d, exp, cohorts, saved, finals, [None] * len(cohorts))
@@ -420,6 +432,7 @@ def _optimum_dir(res, full_ratio, split_ratio, full_distinct=5, split_distinct=5
   j_best 1.0; each combined controller's product starts end at ``full_ratio`` (full family) and
   ``split_ratio`` (split subfamily) of the best, with those counts of distinct maxima."""
   import csv
+
   from pimax import optimum
   out = res.dir / "optimum"
   out.mkdir()
@@ -427,8 +440,11 @@ def _optimum_dir(res, full_ratio, split_ratio, full_distinct=5, split_distinct=5
   rng = np.random.default_rng(1)
   for c in res.cohorts:
     for r in c.rows:
-      fams = [("full", 0.9, 3)] + ([("split-subfamily", split_ratio, split_distinct),
-                                    ("full-from-product", full_ratio, full_distinct)] if c.spec.control == "combined" else [])
+      fams = [("full", 0.9, 3)] + (
+        [("split-subfamily", split_ratio, split_distinct), ("full-from-product", full_ratio, full_distinct)]
+        if c.spec.control == "combined"
+        else []
+      )
       for fam, ratio, distinct in fams:
         ratios = ratio + 0.01 * rng.standard_normal(4)
         rows.append(dict(cohort=c.spec.index, label=c.label, control=c.spec.control, bins=c.spec.bins, run=r["run"],
@@ -477,7 +493,9 @@ def test_against_compares_every_shared_configuration_by_distribution(tmp_path, c
   ones, threes = (_synthetic(tmp_path / f"base-{r}", robots=[r], combined_cov=3.0) for r in (1, 3))  # a base in parts
   assert cli.main(["report", str(here.dir), "--against", str(threes.dir), "--against-with", str(ones.dir)]) == 0
   joined = {(r["label"], r["metric"]): r for r in json.loads((here.dir / "against.json").read_text())["compared"]}
-  assert {k[0] for k in joined} == {"1-2", "1-1", "3-6", "3-3"} and joined[("3-3", "windowed_coverage_mean")]["p_holm"] < 0.05
+  assert {k[0] for k in joined} == {"1-2", "1-1", "3-6", "3-3"} and joined[("3-3", "windowed_coverage_mean")][
+    "p_holm"
+  ] < 0.05
   assert cli.main(["report", str(here.dir), "--against-with", str(base.dir)]) == 2
   assert capsys.readouterr().err.strip() == "pimax: error: --against-with needs --against BASE"
 

@@ -124,20 +124,20 @@ def test_alpha_rows_stay_distributions_for_extreme_eta(eta):
   rng = np.random.default_rng(1)
   st = rule.init(4, 4)
   floor = 1e-6
-  for s, a, t in zip(*_transitions(rng, 4, 4, 50)):
+  for s, a, t in zip(*_transitions(rng, 4, 4, 50), strict=False):
     st = rule.update(st, s, a, t, jnp.float32(eta), floor)
   alpha = np.asarray(st.alpha)
   assert np.all(np.isfinite(alpha))
   np.testing.assert_allclose(alpha.sum(-1), 1.0, rtol=1e-5)
   assert alpha.min() >= floor * (1 - 1e-6)
-  assert np.isclose(alpha.min(), floor, rtol=1e-3), "eta this large must hit the floor" 
+  assert np.isclose(alpha.min(), floor, rtol=1e-3), "eta this large must hit the floor"
 
 
 def test_jit_equals_eager():
   rng = np.random.default_rng(5)
   st_e = st_j = rule.init(3, 4)
   upd_j = jax.jit(rule.update)
-  for s, a, t in zip(*_transitions(rng, 3, 4, 20)):
+  for s, a, t in zip(*_transitions(rng, 3, 4, 20), strict=False):
     st_e = rule.update(st_e, s, a, t, jnp.float32(0.3))
     st_j = upd_j(st_j, s, a, t, jnp.float32(0.3))
   chex.assert_trees_all_close(st_e, st_j, rtol=1e-6)
@@ -163,7 +163,7 @@ def test_vmap_equals_loop_and_compiles_once():
     st = rule.init(3, 3)
     for j in range(30):
       st = rule.update(st, s[i, j], a[i, j], t[i, j], schedules.floored(st.n + 1, 0.05))
-    chex.assert_trees_all_close(jax.tree.map(lambda x: x[i], batched), st, rtol=1e-5, atol=1e-7)
+    chex.assert_trees_all_close(jax.tree.map(lambda x, i=i: x[i], batched), st, rtol=1e-5, atol=1e-7)
 
 
 def test_act_samples_the_policy_row():
@@ -221,7 +221,7 @@ def test_floor_zero_is_allowed_and_a_zero_entry_is_absorbing():
   st = rule.init(3, 3)
   st = st.replace(alpha=st.alpha.at[0].set(jnp.array([0.0, 0.5, 0.5])))
   rng = np.random.default_rng(7)
-  for k in range(300):
+  for _k in range(300):
     s, a, t = (int(v) for v in rng.integers(0, 3, 3))
     st = rule.update(st, s, a, t, jnp.float32(0.5), 0.0)
   alpha = np.asarray(st.alpha)
@@ -270,7 +270,7 @@ def test_the_exact_gradient_is_the_derivative_of_j_along_the_simplex(x64, s, a):
   np.testing.assert_allclose(np.asarray(p @ rule.transition(alpha, delta)), np.asarray(p), atol=1e-12)
   paper = np.asarray(rule.policy_gradient(p, delta, alpha))
   h, misses = 1e-6, []
-  for k in range(5):
+  for _k in range(5):
     v = rng.standard_normal((s, a)) * np.asarray(alpha)
     v -= np.asarray(alpha) * v.sum(-1, keepdims=True)  # rows sum to zero; alpha + h v stays positive
     fd = (float(rule.j_of(delta, alpha + h * v)) - float(rule.j_of(delta, alpha - h * v))) / (2 * h)

@@ -29,9 +29,9 @@ def test_make_schedule_by_name_and_errors():
 @pytest.mark.parametrize("b", [2, 3, 4])
 def test_joint_index_round_trip(b):
   i = np.arange(b * b)
-  l, r = maps.split_index(i, b)
-  assert np.all((0 <= l) & (l < b) & (0 <= r) & (r < b))
-  np.testing.assert_array_equal(maps.joint_index(l, r, b), i)
+  left, r = maps.split_index(i, b)
+  assert np.all((0 <= left) & (left < b) & (0 <= r) & (r < b))
+  np.testing.assert_array_equal(maps.joint_index(left, r, b), i)
   assert maps.joint_index(1, 0, b) == 1 and maps.joint_index(0, 1, b) == b
 
 
@@ -93,9 +93,13 @@ def test_eta_picks_each_schedule_bit_for_bit_under_vmap():
   k = jnp.array([1, 7, 1500, 10**6], jnp.int32)
   eta0, eta_min, k0 = jnp.float32(0.2), jnp.float32(0.01), jnp.float32(1000)
   for name in schedules.NAMES:
-    want = {"harmonic": lambda: schedules.harmonic(k), "floored": lambda: schedules.floored(k, 0.01),
-            "warm": lambda: schedules.warm(k, 0.2, 1000), "warm_floored": lambda: schedules.warm_floored(k, 0.2, 1000, 0.01),
-            "constant": lambda: schedules.constant(k, 0.2)}[name]()
+    want = {
+      "harmonic": lambda: schedules.harmonic(k),
+      "floored": lambda: schedules.floored(k, 0.01),
+      "warm": lambda: schedules.warm(k, 0.2, 1000),
+      "warm_floored": lambda: schedules.warm_floored(k, 0.2, 1000, 0.01),
+      "constant": lambda: schedules.constant(k, 0.2),
+    }[name]()
     kinds = jnp.full(k.shape, schedules.index(name), jnp.int32)
     got = jax.jit(jax.vmap(lambda kind, kk: schedules.eta(kind, kk, eta0, eta_min, k0)))(kinds, k)
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want), err_msg=name)

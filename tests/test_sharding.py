@@ -15,7 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from tests.helpers import ROOT, npz as _npz
+from tests.helpers import ROOT
+from tests.helpers import npz as _npz
 
 pytestmark = pytest.mark.slow
 
@@ -92,6 +93,7 @@ def test_four_devices_agree_with_one_bitwise(runs):
 
 def test_checkpoints_hold_the_real_runs_only(runs):
   import jax
+
   from pimax.engine import checkpoint
   base, out = runs
   for n in (4, 1):
@@ -137,7 +139,7 @@ def test_two_processes_of_two_devices_agree_with_one_process_of_four(runs):
   assert all(p.returncode == 0 for p in procs), logs
   layout = json.loads((mh / "config.json").read_text())["layout"]
   assert layout["device_count"] == 4 and layout["process_count"] == 2
-  for a, b in zip(_rows(mh), _rows(out[4])):
+  for a, b in zip(_rows(mh), _rows(out[4]), strict=False):
     for k in ("intrinsic_pi_final", "recorded_pi_mm", "windowed_coverage_mean"):
       assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k
 
@@ -158,7 +160,7 @@ def test_warp_on_two_devices_gives_each_its_own_contact_slots(runs, tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
   layout = json.loads((results[2] / "config.json").read_text())["layout"]
   assert layout["impl"] == "warp" and layout["device_count"] == 2
-  for a, b in zip(_rows(results[2]), _rows(results[1])):
+  for a, b in zip(_rows(results[2]), _rows(results[1]), strict=False):
     for k in ("intrinsic_pi_final", "recorded_pi_mm", "windowed_coverage_mean"):
       assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-5), k
 

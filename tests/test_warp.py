@@ -7,10 +7,11 @@ import pytest
 from mujoco import mjx
 
 from pimax import config
-from pimax.chain import model as chain, mjx_warp, step
-from tests import helpers, probe
+from pimax.chain import mjx_warp, step
+from pimax.chain import model as chain
 from pimax.chain.params import ChainParams
 from pimax.engine import api, program
+from tests import helpers, probe
 from tests.helpers import TOY, assert_trees_equal
 
 pytest.importorskip("warp", reason="warp-lang is in the test extra; CI installs it")
@@ -49,7 +50,7 @@ def test_warp_contact_slots_too_few_are_flagged():
   ok = step.warp_sizes(n, batch)
   for naconmax, expect in ((ok["naconmax"], False), (batch * 2 * n - 1, True)):  # 2 wheels per robot touch
     d0 = mjx.make_data(m, impl="warp", naconmax=naconmax, njmax=ok["njmax"])
-    d = jax.jit(jax.vmap(lambda _: mjx.forward(mm, d0)))(jnp.arange(batch))
+    d = jax.jit(jax.vmap(lambda _, d0=d0: mjx.forward(mm, d0)))(jnp.arange(batch))
     for _ in range(3):  # the wheels land
       d = jax.jit(jax.vmap(mjx.step, in_axes=(None, 0)))(mm, d)
     assert int(d._impl.ncollision[0]) == batch * 2 * n  # every wheel touches the floor
@@ -91,11 +92,11 @@ def test_a_control_step_in_one_warp_call_is_bitwise_ten_calls():
   for name, fn in (("one", lambda mx, d, a: one_call(mx, d, a)[0]), ("ten", ten_calls)):
     f = jax.jit(jax.vmap(fn, in_axes=(None, 0, 0)))
     d0 = step.make_data(m, mm, n, batch)
-    d = jax.jit(jax.vmap(lambda _: mjx.forward(mm, d0)))(jnp.arange(batch))
+    d = jax.jit(jax.vmap(lambda _, d0=d0: mjx.forward(mm, d0)))(jnp.arange(batch))
     for a in acts:
       d = f(mm, d, a)
     out[name] = (np.asarray(d.qpos), np.asarray(d.qvel))
-  for a, b in zip(out["one"], out["ten"]):
+  for a, b in zip(out["one"], out["ten"], strict=False):
     np.testing.assert_array_equal(a, b)
   assert np.ptp(out["one"][0][:, 0]) > 0  # the worlds moved apart
 

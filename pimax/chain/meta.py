@@ -13,7 +13,8 @@ from __future__ import annotations
 import dataclasses
 
 from pimax import config as cfg
-from pimax.chain import model as chain_model, probe
+from pimax.chain import model as chain_model
+from pimax.chain import probe
 
 
 class ModelMismatch(ValueError):
@@ -44,7 +45,7 @@ def check_same_model(meta: dict, exp: cfg.Experiment, what: str) -> None:
   now = [dataclasses.asdict(cfg.resolved_params(p)) for p in exp.physics_points()]
   then = strip(meta["physics"])
   if now != then:
-    diffs = [d for a, b in zip(then, now) for d in cfg.diff(a, b, "physics.")]
+    diffs = [d for a, b in zip(then, now, strict=False) for d in cfg.diff(a, b, "physics.")]
     raise ModelMismatch(f"refusing to {what}: its physics differ from this pimax's: "
                         + ("; ".join(diffs) if diffs else "another number of physics points"))
   models = model_fingerprints(exp)

@@ -70,10 +70,12 @@ def configure(deterministic: bool) -> None:
   check_private_names()
   import warp
   if _ACTIVE and _ACTIVE["deterministic"] != deterministic:
-    raise ValueError(f"warp_deterministic={str(deterministic).lower()}: this process already runs MJX-Warp with "
-                     f"warp_deterministic={str(_ACTIVE['deterministic']).lower()} (Warp's atomics mode is per process); "
-                     f"run the two experiments in separate processes")
-  warp.config.quiet = True
+    raise ValueError(
+      f"warp_deterministic={str(deterministic).lower()}: this process already runs MJX-Warp with "
+      f"warp_deterministic={str(_ACTIVE['deterministic']).lower()} (Warp's atomics mode is per process); "
+      f"run the two experiments in separate processes"
+    )
+  warp.config.quiet = True  # type: ignore[attr-defined]  # warp.config is a module of plain attributes
   if hasattr(warp, "LOG_WARNING"):
     warp.config.log_level = warp.LOG_WARNING
   mode = warp.DeterministicMode.RUN_TO_RUN if deterministic else warp.DeterministicMode.NOT_GUARANTEED

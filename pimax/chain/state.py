@@ -7,7 +7,7 @@ checkpoint holds one state per run whatever world the run was stepped in.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -61,12 +61,12 @@ def _layout(alone: mujoco.MjModel, world: mujoco.MjModel, pre: str) -> np.ndarra
   # qfrc_applied, xfrc_applied (and the empty components above).
   size = {"qpos": world.nq, "qvel": world.nv, "act": world.na, "warm": world.nv, "ctrl": world.nu,
           "qfrc": world.nv, "xfrc": 6 * world.nbody}
-  offset, out = 1, [0]
+  offset, flat = 1, [0]
   for comp, idx in (("qpos", qpos), ("qvel", dofs), ("act", []), ("warm", dofs), ("ctrl", acts),
                     ("qfrc", dofs), ("xfrc", [6 * b + e for b in bodies for e in range(6)])):
-    out += [offset + i for i in idx]
+    flat += [offset + i for i in idx]
     offset += size[comp]
-  out = np.asarray(out, np.int64)
+  out = np.asarray(flat, np.int64)
   if offset != state_size(world) or len(out) != state_size(alone):
     raise ValueError("state_map: the integration state has components this map does not know")
   return out

@@ -14,7 +14,7 @@ simulator imports without MJX.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -23,8 +23,8 @@ import numpy as np
 from mujoco import mjx
 
 from pimax.chain import mjx_warp
-from pimax.chain.state import STATE_SPEC, chain_indices, state_map, state_size  # noqa: F401 (re-exported)
 from pimax.chain.params import ChainParams
+from pimax.chain.state import STATE_SPEC, chain_indices, state_map, state_size  # noqa: F401 (re-exported)
 
 
 def put_model(model: mujoco.MjModel, impl: str = "jax"):

@@ -17,20 +17,71 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import math
 import pathlib
 import tomllib
+from collections.abc import Sequence
 
-from pimax.config.checks import _check_type, _fields, _is_int, did_you_mean, validate
+from pimax.config.checks import _check_type, _fields, did_you_mean, validate
 from pimax.config.limits import check_memory
-from pimax.config.schema import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
-                                 SIMULATORS, CohortShape, ConfigError, Experiment, Init, LearningPoint, Learning, Metrics, Run, controllers,
-                                 _plain, dotted, label, resolved_params, sensor_states)
+from pimax.config.schema import (
+  CONTROL,
+  FUSE,
+  IMPLS,
+  LEARNING_SWEEPABLE,
+  PER_RUN,
+  SCHEDULES,
+  SCHEMA_VERSION,
+  SIMULATORS,
+  CohortShape,
+  ConfigError,
+  Experiment,
+  Init,
+  Learning,
+  LearningPoint,
+  Metrics,
+  Run,
+  _plain,
+  controllers,
+  dotted,
+  label,
+  resolved_params,
+  sensor_states,
+)
 
-__all__ = ["check_memory", "CONTROL", "FUSE", "IMPLS", "SIMULATORS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION",
-           "CohortShape", "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers", "dotted",
-           "label", "resolved_params", "sensor_states",
-           "validate", "load", "from_dict", "parse_parent", "with_sets", "with_values", "parse_set", "deep_update", "diff", "dumps"]
+__all__ = [
+  "check_memory",
+  "CONTROL",
+  "FUSE",
+  "IMPLS",
+  "SIMULATORS",
+  "LEARNING_SWEEPABLE",
+  "PER_RUN",
+  "SCHEDULES",
+  "SCHEMA_VERSION",
+  "CohortShape",
+  "ConfigError",
+  "Experiment",
+  "Init",
+  "Learning",
+  "LearningPoint",
+  "Metrics",
+  "Run",
+  "controllers",
+  "dotted",
+  "label",
+  "resolved_params",
+  "sensor_states",
+  "validate",
+  "load",
+  "from_dict",
+  "parse_parent",
+  "with_sets",
+  "with_values",
+  "parse_set",
+  "deep_update",
+  "diff",
+  "dumps",
+]
 
 
 def _merge(cls, base: dict, data: dict, prefix: str = "") -> dict:
@@ -69,7 +120,8 @@ def _build(data: dict) -> Experiment:
 def _defaults() -> dict:
   """Experiment's field defaults as the nested dict a file would give (the metrics windows
   still open: `from_dict` merges a file over this, and the windows are derived after)."""
-  base = {f.name: (dataclasses.asdict(f.default) if dataclasses.is_dataclass(f.default) else f.default)
+  base = {f.name: (dataclasses.asdict(f.default)
+                   if dataclasses.is_dataclass(f.default) and not isinstance(f.default, type) else f.default)
           for f in dataclasses.fields(Experiment)}
   base["physics"] = {}
   return _plain(base)
@@ -82,8 +134,8 @@ def parse_set(item: str) -> dict:
   key, raw = item.split("=", 1)
   try:
     value = tomllib.loads(f"v = {raw}")["v"]
-  except tomllib.TOMLDecodeError:
-    raise ConfigError(f"--set {item!r}: {raw!r} is not a TOML value (strings need quotes: '\"floored\"')")
+  except tomllib.TOMLDecodeError as e:
+    raise ConfigError(f"--set {item!r}: {raw!r} is not a TOML value (strings need quotes: '\"floored\"')") from e
   out: dict = {}
   node = out
   parts = key.strip().split(".")
@@ -108,7 +160,7 @@ def from_dict(data: dict) -> Experiment:
   return _build(_merge(Experiment, _defaults(), copy.deepcopy(data)))
 
 
-def load(path: str | pathlib.Path | None, sets: list[str] = ()) -> Experiment:
+def load(path: str | pathlib.Path | None, sets: Sequence[str] = ()) -> Experiment:
   data: dict = {}
   if path is not None:
     path = pathlib.Path(path)
@@ -121,10 +173,10 @@ def load(path: str | pathlib.Path | None, sets: list[str] = ()) -> Experiment:
     try:
       data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
-      raise ConfigError(f"{path}: not valid TOML ({e})")
+      raise ConfigError(f"{path}: not valid TOML ({e})") from e
     except UnicodeDecodeError as e:
       raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}); an experiment file is TOML, "
-                        f"which is UTF-8")
+                        f"which is UTF-8") from e
     data.setdefault("name", path.stem)
   for item in sets:
     deep_update(data, parse_set(item))
@@ -151,8 +203,8 @@ def parse_parent(spec: str) -> tuple[pathlib.Path, int | None]:
     d, s = spec.rsplit("@", 1)
     try:
       return pathlib.Path(d), int(s)
-    except ValueError:
-      raise ConfigError(f"--from {spec!r}: the part after @ must be a step number")
+    except ValueError as e:
+      raise ConfigError(f"--from {spec!r}: the part after @ must be a step number") from e
   return pathlib.Path(spec), None
 
 

@@ -8,12 +8,27 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import typing
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pimax.chain import params as chain_params
 from pimax.config import limits
-from pimax.config.names import (CONTROL, FUSE, GRADIENTS, IMPLS, PER_RUN, SCHEDULES, SIMULATORS, ConfigError, _plain, dotted,
-                                resolved_params)
+from pimax.config.names import (
+  CONTROL,
+  FUSE,
+  GRADIENTS,
+  IMPLS,
+  PER_RUN,
+  SCHEDULES,
+  SIMULATORS,
+  ConfigError,
+  _plain,
+  dotted,
+  resolved_params,
+)
+
+if TYPE_CHECKING:
+  from pimax.config.schema import Experiment  # schema imports this module
+
 # (An `Experiment` in the annotations is pimax.config.schema's, which imports this module.)
 
 
@@ -208,7 +223,7 @@ def _validate_physics(exp: Experiment) -> None:
     try:
       chain_params.validate(resolved_params(point))
     except ValueError as e:
-      raise ConfigError(str(e))
+      raise ConfigError(str(e)) from e
   # One control period per experiment: it is the time axis of every metric and figure.
   dts = sorted({round(resolved_params(p).control_dt, 12) for p in exp.physics_points()})
   if len(dts) > 1:

@@ -26,9 +26,11 @@ def check_world(exp) -> None:
   for point in exp.physics_points():
     p = resolved_params(point)
     if longest > max_robots(p):
-      raise ConfigError(f"robots={longest}: a straight chain of {longest} is {(longest - 1) * p.spacing + p.body_diameter:.2f} m "
-                        f"long, longer than the {p.arena_side:g} m arena (physics.arena_side); allowed are robots <= "
-                        f"{max_robots(p)} there")
+      raise ConfigError(
+        f"robots={longest}: a straight chain of {longest} is {(longest - 1) * p.spacing + p.body_diameter:.2f} m "
+        f"long, longer than the {p.arena_side:g} m arena (physics.arena_side); allowed are robots <= "
+        f"{max_robots(p)} there"
+      )
   seeds = exp.seeds if isinstance(exp.seeds, tuple) else (exp.seeds - 1,)
   for s in seeds:
     if s > SEED_MAX:

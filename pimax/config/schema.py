@@ -12,14 +12,48 @@ import itertools
 import math
 from typing import Any
 
-
 from pimax.config.checks import validate
-from pimax.config.names import (CONTROL, FUSE, IMPLS, LEARNING_SWEEPABLE, PER_RUN, SCHEDULES, SCHEMA_VERSION,
-                                SIMULATORS, ConfigError, _plain, dotted, frozen_value, resolved_params)
+from pimax.config.names import (
+  CONTROL,
+  FUSE,
+  IMPLS,
+  LEARNING_SWEEPABLE,
+  PER_RUN,
+  SCHEDULES,
+  SCHEMA_VERSION,
+  SIMULATORS,
+  ConfigError,
+  _plain,
+  dotted,
+  frozen_value,
+  resolved_params,
+)
 
-__all__ = ["CONTROL", "FUSE", "IMPLS", "LEARNING_SWEEPABLE", "PER_RUN", "SCHEDULES", "SCHEMA_VERSION", "SIMULATORS",
-           "CohortShape", "ConfigError", "Experiment", "Init", "Learning", "LearningPoint", "Metrics", "Run", "controllers",
-           "derived_metrics", "dotted", "frozen_value", "label", "resolved_params", "sensor_states"]
+__all__ = [
+  "CONTROL",
+  "FUSE",
+  "IMPLS",
+  "LEARNING_SWEEPABLE",
+  "PER_RUN",
+  "SCHEDULES",
+  "SCHEMA_VERSION",
+  "SIMULATORS",
+  "CohortShape",
+  "ConfigError",
+  "Experiment",
+  "Init",
+  "Learning",
+  "LearningPoint",
+  "Metrics",
+  "Run",
+  "controllers",
+  "derived_metrics",
+  "dotted",
+  "frozen_value",
+  "label",
+  "resolved_params",
+  "sensor_states",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +136,7 @@ class Run:
     return {**{f"physics.{k}": v for k, v in self.physics}, **self.learning.dotted()}
 
 
-def derived_metrics(m: "Metrics", chunk, steps) -> "Metrics":
+def derived_metrics(m: Metrics, chunk, steps) -> Metrics:
   """The metrics windows left open (None) filled in, so that `--set steps=200 --set chunk=100`
   works on any file: log_every divides chunk, coverage_window is a multiple of it."""
   ints = lambda *v: all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v)
@@ -134,6 +168,10 @@ def label(robots: int, control: str, bins: int) -> str:
 class CohortShape:
   """What a cohort's static shape (``robots``, ``control``, ``bins`` attributes) implies: shared by
   the plan's `CohortSpec` and the results' `CohortInfo`."""
+
+  robots: int  # the subclasses' fields (annotations only: this class is not a dataclass)
+  control: str
+  bins: int
 
   @property
   def key(self) -> tuple:
@@ -202,10 +240,6 @@ class Experiment:
   def seed_list(self) -> tuple:
     return tuple(range(self.seeds)) if isinstance(self.seeds, int) else tuple(self.seeds)
 
-  def physics_overrides(self) -> dict:
-    """The [physics] table: field -> value (a tuple sweeps)."""
-    return dict(self.physics)
-
   def physics_axes(self) -> dict:
     return {k: v for k, v in self.physics if isinstance(v, tuple)}
 
@@ -214,7 +248,7 @@ class Experiment:
     the fixed values included: hashable, and `resolved_params` gives the ChainParams."""
     fixed = tuple((k, v) for k, v in self.physics if not isinstance(v, tuple))
     axes = self.physics_axes()
-    return tuple(fixed + tuple(zip(axes, combo)) for combo in itertools.product(*axes.values()))
+    return tuple(fixed + tuple(zip(axes, combo, strict=False)) for combo in itertools.product(*axes.values()))
 
   def per_run_values(self) -> dict:
     """The per-run values by dotted key (learning.*, sensor_noise); tuples are sweep axes."""
@@ -234,7 +268,7 @@ class Experiment:
 
   def runs(self) -> tuple:
     """The runs in order: robots × control × bins × physics points × learning points × seeds."""
-    out = []
+    out: list[Run] = []
     for r in self.robots:
       for c in self.control:
         for b in self.bins:

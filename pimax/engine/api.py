@@ -11,13 +11,16 @@ import pathlib
 import shutil
 import sys
 import time
+from collections.abc import Sequence
 
 import jax
 
 import pimax
-from pimax import config as cfg, results
+from pimax import config as cfg
+from pimax import results
 from pimax.chain import meta as chain_meta
-from pimax.engine import branch, checkpoint, finals, loop, plan as plan_mod, program, sharding, simulator
+from pimax.engine import branch, checkpoint, finals, loop, program, sharding, simulator
+from pimax.engine import plan as plan_mod
 
 
 class ResumeError(ValueError):
@@ -32,9 +35,10 @@ def make_plan(exp: cfg.Experiment) -> plan_mod.Plan:
 def config_record(plan: plan_mod.Plan, parent: dict | None, seg: dict) -> dict:
   """config.json: everything a results directory says about how it was made, written once
   (``seg``: the first timing segment's static part, for the simulator's one-line description)."""
+  import platform
+
   import mujoco
   import numpy as np
-  import platform
   dev = jax.devices()[0]
   device = getattr(dev, "device_kind", dev.platform)
   layout = plan.layout()
@@ -48,10 +52,10 @@ def config_record(plan: plan_mod.Plan, parent: dict | None, seg: dict) -> dict:
 
 
 def _finish(engine: program.Engine, state: program.State, streams: list, out: pathlib.Path, meta: dict,
-            clock: "_Phases | None" = None) -> list[dict]:
+            clock: _Phases | None = None) -> list[dict]:
   """The results of the final state, and the end-of-run figure, from the values in hand."""
   plan = engine.plan
-  saved = [sv.runs(c.size) for c, sv in zip(plan.cohorts, sharding.host(engine.to_saveable(state)))]
+  saved = [sv.runs(c.size) for c, sv in zip(plan.cohorts, sharding.host(engine.to_saveable(state)), strict=False)]
   finals = engine.finals(saved)
   cohorts = results.cohorts_of(plan.exp, meta)
   rows = results.write(out, plan.exp, cohorts, saved, finals, streams, seeded=results.read_seed(out),
@@ -88,7 +92,7 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
   if not quiet and sharding.is_writer():
     print(announce(plan, threads), file=sys.stderr, flush=True)
   engine = program.build(plan, threads=threads)
-  seeded = {}
+  seeded: dict = {}
   if exp.init.parent:
     saved, parent, seeded = branch.seed(engine)
     state = engine.from_saveable(saved)
@@ -143,6 +147,7 @@ def segment(plan: plan_mod.Plan, kind: str, threads: int | None, phases: dict | 
   """The static part of a timing record: what ran, on what (and ``phases``, the loop adds its
   checkpoints to it)."""
   import mujoco
+
   from pimax import machine
   dev = jax.devices()[0]
   return dict(kind=kind, simulator=plan.simulator, impl=plan.impl, backend=plan.backend, devices=plan.devices,
@@ -151,7 +156,7 @@ def segment(plan: plan_mod.Plan, kind: str, threads: int | None, phases: dict | 
               versions=dict(jax=jax.__version__, mujoco=mujoco.__version__), phases_s=phases or {})
 
 
-def resume(out: pathlib.Path, sets: list[str] = (), quiet: bool = False, threads: int | None = None):
+def resume(out: pathlib.Path, sets: Sequence[str] = (), quiet: bool = False, threads: int | None = None):
   """Continues ``out`` from its latest finished checkpoint, bit-identical to an uninterrupted
   run on the same layout. Refuses another config, layout, simulator, physics or chain model."""
   out = pathlib.Path(out)

@@ -16,7 +16,7 @@ Measured per control step for each size: `benchmarks/cpu_step.py`.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

@@ -17,9 +17,12 @@ import dataclasses
 import jax
 import numpy as np
 
-from pimax import config as cfg, maps, results, rule
-from pimax.chain import meta as chain_meta, model as chain_model
+from pimax import config as cfg
+from pimax import maps, results, rule
+from pimax.chain import meta as chain_meta
+from pimax.chain import model as chain_model
 from pimax.engine import checkpoint, program, sharding, simulator
+from pimax.engine.saved import SavedCohort
 
 
 def _point_index(exp: cfg.Experiment, run: cfg.Run) -> int:
@@ -66,7 +69,7 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
       if up and (control != "split" or exp.init.combine_split):
         raise cfg.ConfigError(f"--from {pdir}: bins={run.bins} from bins={run.bins // 2}: bin upscaling seeds split "
                               f"controllers only (control={run.control!r})")
-      parent_run_saved = jax.tree.map(lambda x: x[parent_j], psaved[parent_cohort])
+      parent_run_saved = jax.tree.map(lambda x, j=parent_j: x[j], psaved[parent_cohort])
       learner, s = _learner_from(parent_run_saved, exp.init.combine_split, up, run.bins, combine, upscale)
       for k, v in learner.items():
         getattr(child.learner, k)[j] = v
@@ -91,17 +94,20 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
           seeded)
 
 
-def _learner_from(parent_run_saved: dict, combine_split: bool, up: bool, bins: int, combine, upscale) -> tuple[dict, np.ndarray]:
+def _learner_from(
+  parent_run_saved: SavedCohort, combine_split: bool, up: bool, bins: int, combine, upscale
+) -> tuple[dict, np.ndarray]:
   """(learner arrays, sensor states) a child run takes from its parent's saved run ``parent_run_saved``: as
   they are, the product of its split pairs (``combine_split``), or upscaled (``up``)."""
   learner, s = {k: np.asarray(v) for k, v in dataclasses.asdict(parent_run_saved.learner).items()}, parent_run_saved.s
   if combine_split:
-    split = rule.LearnerState(**learner)
+    split = rule.LearnerState(**learner)  # type: ignore[arg-type]  # NumPy leaves: LearnerState is a pytree of any arrays
     pick = lambda sl: jax.tree.map(lambda x: x[sl], split)
     product = combine(pick(slice(0, None, 2)), pick(slice(1, None, 2)))
     return {k: np.asarray(v) for k, v in dataclasses.asdict(product).items()}, maps.joint_index(s[0::2], s[1::2], bins)
   if up:
-    return {k: np.asarray(v) for k, v in dataclasses.asdict(upscale(rule.LearnerState(**learner))).items()}, s
+    grown = upscale(rule.LearnerState(**learner))  # type: ignore[arg-type]  # NumPy leaves, as above
+    return {k: np.asarray(v) for k, v in dataclasses.asdict(grown).items()}, s
   return learner, s
 
 

@@ -88,7 +88,8 @@ def save_failed(out: pathlib.Path, e: BaseException) -> SaveFailed:
   """The one line for a failed save: why (the OSError's words where one is in the chain), the
   free space, and the last finished checkpoint, which a resume continues from."""
   import errno
-  reason, x = None, e
+  reason: str | None = None
+  x: BaseException | None = e  # the exception, then its causes
   while x is not None and reason is None:
     if isinstance(x, OSError) and x.errno:
       reason = os.strerror(x.errno).lower()

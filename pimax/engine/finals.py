@@ -90,11 +90,12 @@ def recorded_pi_null(stream: np.ndarray, bins: int, shifts) -> tuple[np.ndarray,
   return (np.stack([o[0] for o in out]).reshape(len(out), -1), np.stack([o[1] for o in out]).reshape(len(out), -1))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _shift_draw(n_shifts: int, length: int):
   """The jitted draw of (runs,) seeds -> (runs, n_shifts) offsets, compiled once per shape of
   null (every cohort of a run, and a resume's, share it)."""
   import jax
+
   from pimax import prng
   from pimax.engine import metrics
   return jax.jit(jax.vmap(lambda s: metrics.null_shifts(jax.random.fold_in(prng.key(s), NULL_SALT), n_shifts, length)))
@@ -111,8 +112,11 @@ def of_cohort(record: np.ndarray, seeds, bins: int, n_shifts: int) -> Finals:
   """A cohort's `Finals` from its runs' records (runs, T, 2 r) and seeds (runs,)."""
   shifts = null_shifts(seeds, n_shifts, record.shape[1] - 1)
   plug, mm, null, mm_null = [], [], [], []
-  for rec, sh in zip(record, shifts):
+  for rec, sh in zip(record, shifts, strict=False):
     p, m = recorded_pi(rec, bins)
     n, nm = recorded_pi_null(rec, bins, sh)
-    plug.append(p), mm.append(m), null.append(n), mm_null.append(nm)
+    plug.append(p)
+    mm.append(m)
+    null.append(n)
+    mm_null.append(nm)
   return Finals(*(np.stack(x) for x in (plug, mm, null, mm_null)))

@@ -86,8 +86,13 @@ class Flat:
 
 def layout(plan: Plan, cohorts) -> Flat:
   """The flat layout of ``cohorts`` (indices into plan.cohorts) on one device."""
-  places, part_keys, part_rows = [], [], []
-  run_robots, robot_run, wheel_run, wheel_index = [], [], [], []
+  places: list = []
+  part_keys: list = []
+  part_rows: list[dict] = []
+  robots_of: list[int] = []
+  robot_run: list[int] = []
+  wheel_run: list[int] = []
+  wheel_index: list[int] = []
   n_run = n_robot = n_wheel = 0
   wheel_lo = []
   for c in cohorts:
@@ -111,7 +116,7 @@ def layout(plan: Plan, cohorts) -> Flat:
         rows["first"].append(first)
         rows["wheels"].append([w0 + i] if spec.control == "split" else [w0 + 2 * i, w0 + 2 * i + 1])
       wheel_lo.append(w0)
-      run_robots.append(spec.robots)
+      robots_of.append(spec.robots)
       robot_run += [run] * spec.robots
       wheel_run += [run] * (2 * spec.robots)
       wheel_index += list(range(2 * spec.robots))
@@ -119,7 +124,7 @@ def layout(plan: Plan, cohorts) -> Flat:
     n_robot += n * spec.robots
     n_wheel += n * 2 * spec.robots
   parts = []
-  for (control, bins), rows in zip(part_keys, part_rows):
+  for (control, bins), rows in zip(part_keys, part_rows, strict=False):
     parts.append(Part(control=control, bins=bins, n_states=bins if control == "split" else bins ** 2,
                       run=np.asarray(rows["run"], np.int32), slot=np.asarray(rows["slot"], np.int32),
                       first=np.asarray(rows["first"], np.int32), wheels=np.asarray(rows["wheels"], np.int32)))
@@ -128,7 +133,7 @@ def layout(plan: Plan, cohorts) -> Flat:
   commanded = np.concatenate([p.wheels.reshape(-1) for p in parts])
   order = np.empty(n_wheel, np.int32)
   order[commanded] = np.arange(n_wheel)
-  run_robots = np.asarray(run_robots, np.int32)
+  run_robots = np.asarray(robots_of, np.int32)
   robot_lo = np.concatenate([[0], np.cumsum(run_robots)[:-1]]).astype(np.int32)
   noise = any(r.learning.sensor_noise > 0 for c in cohorts for r in plan.cohorts[c].runs)
   return Flat(places=tuple(places), parts=tuple(parts), run_robots=run_robots,

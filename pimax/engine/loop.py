@@ -107,10 +107,12 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
       for i, y in enumerate(ys):
         if y is not None:
           new = sharding.host(y, plan.cohorts[i].size)
-          streams[i] = new if streams[i] is None else jax.tree.map(lambda a, b: np.concatenate([a, b], 1), streams[i], new)
+          streams[i] = (
+            new if streams[i] is None else jax.tree.map(lambda a, b: np.concatenate([a, b], 1), streams[i], new)
+          )
       step += exp.chunk
       first, now = t_warm is None, time.perf_counter()
-      t_warm = now if first else t_warm
+      t_warm = now if t_warm is None else t_warm
       signum = stopper.disarm() if step == exp.steps else stopper.requested()  # after the last, a signal is at once
       if step % exp.checkpoint_every == 0 or step == exp.steps or signum is not None:
         saving(checkpoint.save, mngr, step, engine, state)

@@ -236,7 +236,7 @@ def _groups(fuse: str, cohorts: list[CohortSpec]) -> list[GroupSpec]:
   by_key: dict = {}
   for c in cohorts:
     swept = len(c.points) > 1
-    key = None if fuse == "none" or swept else (c.robots, c.params)
+    key: tuple | None = None if fuse == "none" or swept else (c.robots, c.params)
     if key is not None and key in by_key:
       d = drafts[by_key[key]]
       d.slots[0].append(c.index)
@@ -249,7 +249,7 @@ def _groups(fuse: str, cohorts: list[CohortSpec]) -> list[GroupSpec]:
     merged: list[_Draft] = []
     where: dict = {}
     for d in drafts:
-      key = None if d.swept else (d.params, d.batch)
+      key = None if d.swept else (d.params, d.batch)  # another key: of a draft, not a cohort
       if key is not None and key in where:
         m = merged[where[key]]
         m.chains += d.chains

@@ -20,17 +20,20 @@ runs (`shard_map`, no communication).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
-from pimax import prng, rule
-from pimax.engine import finals as finals_mod, layout, runs, sharding, simulator
+from pimax import prng
+from pimax.engine import finals as finals_mod
+from pimax.engine import layout, runs, sharding, simulator
 from pimax.engine.plan import Plan
 from pimax.engine.saved import SavedCohort
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -80,10 +83,10 @@ class Engine:
     for p, groups in enumerate(self.plan.programs):
       out_phys, rs[p], ys = self.programs[p](self.models(groups), self.params[p],
                                              tuple(physics[g] for g in groups), rs[p])
-      for g, d in zip(groups, out_phys):
+      for g, d in zip(groups, out_phys, strict=False):
         physics[g] = d
       if ys is not None:
-        for place, y in zip(self.flats[p].places, ys):
+        for place, y in zip(self.flats[p].places, ys, strict=False):
           streams[place.cohort] = y
     return State(tuple(physics), tuple(rs)), streams
 
@@ -98,7 +101,7 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
   worlds = tuple(sim.build(plan, g, mesh, threads) for g in plan.groups)
   shard = sharding.runs_sharding(mesh)
   flats = tuple(layout.layout(plan, _cohorts(plan, groups)) for groups in plan.programs)
-  wirings = tuple(_wiring(plan, worlds, flat, groups) for flat, groups in zip(flats, plan.programs))
+  wirings = tuple(_wiring(plan, worlds, flat, groups) for flat, groups in zip(flats, plan.programs, strict=False))
   params = tuple(layout.RunParams(**{k: sharding.put_global(v, shard) for k, v in layout.run_params(plan, f).items()})
                  for f in flats)
   seeds = tuple(sharding.put_global(np.asarray([r.seed for r in c.padded_runs], np.uint32), shard)
@@ -117,7 +120,7 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
   programs = tuple(
       jax.jit(smap(_make_chunk(plan, sim, worlds, flat, wiring), (specs(groups), P("runs"), P("runs"), P("runs"))),
               donate_argnums=(2, 3), out_shardings=shard)
-      for flat, wiring, groups in zip(flats, wirings, plan.programs))
+      for flat, wiring, groups in zip(flats, wirings, plan.programs, strict=False))
   to_saveable = jax.jit(smap(lambda models, st: _to_saveable(plan, sim, worlds, flats, models, st),
                              (specs(every), P("runs"))))
   from_saveable = jax.jit(smap(lambda models, sv: _from_saveable(plan, sim, worlds, flats, models, sv),
@@ -130,21 +133,37 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
     real = jax.sharding.NamedSharding(mesh, P())
     sizes = tuple(c.size for c in plan.cohorts)
     pads = tuple(np.minimum(np.arange(c.padded), c.size - 1) for c in plan.cohorts)
-    to_checkpoint = jax.jit(lambda models, st: tuple(sv.runs(n) for sv, n in zip(to_saveable(models, st), sizes)),
-                            out_shardings=real)
-    from_checkpoint = jax.jit(lambda models, sv: from_saveable(
-        models, tuple(jax.tree.map(lambda x, i=i: x[i], c) for c, i in zip(sv, pads))), out_shardings=shard)
+    to_checkpoint = jax.jit(
+      lambda models, st: tuple(sv.runs(n) for sv, n in zip(to_saveable(models, st), sizes, strict=False)),
+      out_shardings=real,
+    )
+    from_checkpoint = jax.jit(
+      lambda models, sv: from_saveable(
+        models, tuple(jax.tree.map(lambda x, i=i: x[i], c) for c, i in zip(sv, pads, strict=False))
+      ),
+      out_shardings=shard,
+    )
   m = plan.exp.metrics
   models = tuple(w.model for w in worlds)
-  return Engine(plan=plan, sim=sim, mesh=mesh, worlds=worlds, flats=flats, params=params, seeds=seeds,
-                init=lambda: init(models, params),
-                programs=programs,
-                to_saveable=lambda st: to_saveable(models, st),
-                from_saveable=lambda sv: from_saveable(models, tuple(sv)),
-                to_checkpoint=lambda st: to_checkpoint(models, st),
-                from_checkpoint=lambda sv: from_checkpoint(models, tuple(sv)),
-                finals=lambda saved: [finals_mod.of_cohort(sv.record, [r.seed for r in c.runs], m.record_bins,
-                                                           m.null_shifts) for c, sv in zip(plan.cohorts, saved)])
+  return Engine(
+    plan=plan,
+    sim=sim,
+    mesh=mesh,
+    worlds=worlds,
+    flats=flats,
+    params=params,
+    seeds=seeds,
+    init=lambda: init(models, params),
+    programs=programs,
+    to_saveable=lambda st: to_saveable(models, st),
+    from_saveable=lambda sv: from_saveable(models, tuple(sv)),
+    to_checkpoint=lambda st: to_checkpoint(models, st),
+    from_checkpoint=lambda sv: from_checkpoint(models, tuple(sv)),
+    finals=lambda saved: [
+      finals_mod.of_cohort(sv.record, [r.seed for r in c.runs], m.record_bins, m.null_shifts)
+      for c, sv in zip(plan.cohorts, saved, strict=False)
+    ],
+  )
 
 
 def _cohorts(plan: Plan, groups) -> list[int]:
@@ -198,10 +217,10 @@ def _wiring(plan: Plan, worlds, flat: layout.Flat, groups) -> Wiring:
 
 
 def _init(plan, sim, worlds, flats, wirings, models, params):
-  physics = tuple(sim.init_data(w, m) for w, m in zip(worlds, models))
-  first = [sim.first_sensors(w, m, d) for w, m, d in zip(worlds, models, physics)]
+  physics = tuple(sim.init_data(w, m) for w, m in zip(worlds, models, strict=False))
+  first = [sim.first_sensors(w, m, d) for w, m, d in zip(worlds, models, physics, strict=False)]
   states = []
-  for flat, wiring, p in zip(flats, wirings, params):
+  for flat, wiring, p in zip(flats, wirings, params, strict=False):
     sens = jnp.concatenate([first[g].reshape(-1) for g in wiring.groups])[wiring.sensors]
     states.append(runs.init(flat, plan.exp, p, sens))
   return State(physics, tuple(states))
@@ -216,7 +235,7 @@ def _make_chunk(plan: Plan, sim, worlds, flat: layout.Flat, wiring: Wiring):
   def control_step(models, params, datas, st):
     cmd, carry = runs.act(flat, st)
     world_failed = jnp.zeros((wiring.worlds,), bool).at[wiring.run_world].max(st.failed_at >= 0)
-    split = lambda x: [x[lo:lo + w.local_batch] for lo, w in zip(wiring.world_lo, mine)]
+    split = lambda x: [x[lo:lo + w.local_batch] for lo, w in zip(wiring.world_lo, mine, strict=False)]
     out = sim.advance(mine, models, datas, tuple(cmd[c] for c in wiring.commands), tuple(split(world_failed)))
     sensors = jnp.concatenate([o.sensors.reshape(-1) for o in out])[wiring.sensors]
     positions = jnp.concatenate([o.positions.reshape(-1, 2) for o in out])[wiring.positions]
@@ -225,7 +244,7 @@ def _make_chunk(plan: Plan, sim, worlds, flat: layout.Flat, wiring: Wiring):
                                               carry)
     # A world that went bad stays at its last good state, with every run in it.
     frozen = jnp.zeros((wiring.worlds,), bool).at[wiring.run_world].max(failed)
-    datas = tuple(sim.freeze(w, f, o.data, d) for w, f, o, d in zip(mine, split(frozen), out, datas))
+    datas = tuple(sim.freeze(w, f, o.data, d) for w, f, o, d in zip(mine, split(frozen), out, datas, strict=False))
     return datas, st, dataclasses.replace(ys, positions=positions)
 
   def interval(models, params, datas, st):
@@ -250,12 +269,12 @@ def _make_chunk(plan: Plan, sim, worlds, flat: layout.Flat, wiring: Wiring):
 def _to_saveable(plan, sim, worlds, flats, models, state: State) -> tuple:
   """Per cohort its `SavedCohort`: the run state, keys as key data, and each run's physics as
   the integration state of its chain alone."""
-  out = [None] * len(plan.cohorts)
-  for flat, st in zip(flats, state.runs):
-    for place, d in zip(flat.places, runs.to_cohorts(flat, st)):
+  out: list[dict] = [{} for _ in plan.cohorts]
+  for flat, st in zip(flats, state.runs, strict=False):
+    for place, d in zip(flat.places, runs.to_cohorts(flat, st), strict=False):
       d["key"] = jax.random.key_data(d["key"])
       out[place.cohort] = d
-  for world, model, data in zip(worlds, models, state.physics):
+  for world, model, data in zip(worlds, models, state.physics, strict=False):
     chains = sim.chain_states(world, model, data)
     for k in range(len(world.spec.chains)):
       for c, lo, hi in _slot_rows(plan, world, k):
@@ -265,10 +284,10 @@ def _to_saveable(plan, sim, worlds, flats, models, state: State) -> tuple:
 
 def _from_saveable(plan, sim, worlds, flats, models, saved) -> State:
   physics = []
-  for world, model in zip(worlds, models):
-    states = [jnp.concatenate([saved[c].physics for c, _, _ in _slot_rows(plan, world, k)])
+  for world, model in zip(worlds, models, strict=False):
+    chains = [jnp.concatenate([saved[c].physics for c, _, _ in _slot_rows(plan, world, k)])
               for k in range(len(world.spec.chains))]
-    physics.append(sim.from_chain_states(world, model, states))
+    physics.append(sim.from_chain_states(world, model, chains))
   states = []
   for flat in flats:
     dicts = []

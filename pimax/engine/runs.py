@@ -30,7 +30,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from pimax import config as cfg, maps, prng, rule, schedules
+from pimax import config as cfg
+from pimax import maps, prng, rule, schedules
 from pimax.engine import metrics
 from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block
 from pimax.engine.layout import Flat, Part, RunParams
@@ -57,7 +58,7 @@ class RunState:
   traj_tail: jax.Array  # (N, tail, 2) float32 centre position, last traj_tail steps
   record: jax.Array  # (R, record, 2) uint8 record_bins-bin wheel sensors per robot, last record_window steps
 
-  def replace(self, **kw) -> "RunState":
+  def replace(self, **kw) -> RunState:
     return dataclasses.replace(self, **kw)
 
 
@@ -85,7 +86,7 @@ def init(flat: Flat, exp: cfg.Experiment, params: RunParams, sensors) -> RunStat
     if part.bins not in wheel_bins:
       wheel_bins[part.bins] = metrics.bin_index(sensors, part.bins)
     k = len(part.run)
-    learner.append(jax.vmap(lambda _: rule.init(part.n_states, part.n_states))(jnp.arange(k)))
+    learner.append(jax.vmap(lambda _, n=part.n_states: rule.init(n, n))(jnp.arange(k)))
     s.append(_sensor_states(part, wheel_bins[part.bins]))
     pi_log.append(jnp.full((k, size.logs), jnp.nan, jnp.float32))
     j_log.append(jnp.full((k, size.logs), jnp.nan, jnp.float32))
@@ -110,7 +111,7 @@ def act(flat: Flat, st: RunState):
   key, k_act, k_noise = keys[:, 0], keys[:, 1], keys[:, 2]
   ctrl_keys = jax.vmap(lambda k: jax.random.split(k, flat.max_ctrl))(k_act)  # (N, max_ctrl)
   actions, commands = [], []
-  for part, learner, s in zip(flat.parts, st.learner, st.s):
+  for part, learner, s in zip(flat.parts, st.learner, st.s, strict=False):
     a = blocked(rule.act_on, rule_block(part.n_states))(ctrl_keys[part.run, part.slot], learner.alpha, s)
     actions.append(a)
     commands.append(_wheel_commands(part, a))
@@ -148,20 +149,20 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
     sensors = jnp.where(sd > 0, noisy, sensors)
   wheel_bins = {}
   learner, s = [], []
-  for part, l, s_now, a in zip(flat.parts, st.learner, st.s, actions):
+  for part, lrn, s_now, a in zip(flat.parts, st.learner, st.s, actions, strict=False):
     if part.bins not in wheel_bins:
       wheel_bins[part.bins] = metrics.bin_index(sensors, part.bins)
     s_next = _sensor_states(part, wheel_bins[part.bins])
     live = ~failed[part.run]
     if exp.learning.frozen:
-      learner.append(l)
+      learner.append(lrn)
     else:
       r = part.run
       # η from the count of the run's controller 0, as a run alone computes it.
-      eta = jax.vmap(schedules.eta)(params.schedule[r], l.n[part.first] + 1, params.eta0[r], params.eta_min[r],
+      eta = jax.vmap(schedules.eta)(params.schedule[r], lrn.n[part.first] + 1, params.eta0[r], params.eta_min[r],
                                     params.k0[r])
       update = blocked(functools.partial(rule.update, gradient=exp.learning.gradient), rule_block(part.n_states))
-      learner.append(update(l, s_now, a, s_next, eta, params.floor[r], live))
+      learner.append(update(lrn, s_now, a, s_next, eta, params.floor[r], live))
     s.append(jnp.where(live, s_next, s_now))
   t = st.t
   live_run = jnp.where(failed, 0, 1).astype(jnp.int32)
@@ -204,9 +205,9 @@ def log(flat: Flat, exp: cfg.Experiment, st: RunState) -> RunState:
   ok = st.failed_at < 0
   pi_log, j_log = [], []
   put = jax.vmap(lambda row, i, v: row.at[i].set(v))
-  for part, learner, log_k, log_j in zip(flat.parts, st.learner, st.pi_log, st.j_log):
+  for part, learner, log_k, log_j in zip(flat.parts, st.learner, st.pi_log, st.j_log, strict=False):
     pi = blocked(rule.intrinsic_pi, rule_block(part.n_states))(learner)
-    j = blocked(lambda l: rule.j_of(l.delta, l.alpha), rule_block(part.n_states))(learner)
+    j = blocked(lambda ls: rule.j_of(ls.delta, ls.alpha), rule_block(part.n_states))(learner)
     r = part.run
     pi_log.append(put(log_k, li[r], jnp.where(ok[r], pi, jnp.nan)))
     j_log.append(put(log_j, li[r], jnp.where(ok[r], j, jnp.nan)))
@@ -231,7 +232,7 @@ def to_cohorts(flat: Flat, st: RunState) -> list[dict]:
   out = []
   for pl in flat.places:
     runs, c_sl = slice(pl.run_lo, pl.run_lo + pl.runs), slice(pl.ctrl_lo, pl.ctrl_lo + pl.runs * pl.n_ctrl)
-    per_ctrl = lambda x: x[c_sl].reshape((pl.runs, pl.n_ctrl) + x.shape[1:])
+    per_ctrl = lambda x, c_sl=c_sl, pl=pl: x[c_sl].reshape((pl.runs, pl.n_ctrl) + x.shape[1:])
     rec = st.record[pl.robot_lo:pl.robot_lo + pl.runs * pl.robots]
     rec = rec.reshape(pl.runs, pl.robots, -1, 2).transpose(0, 2, 1, 3).reshape(pl.runs, -1, 2 * pl.robots)
     out.append(dict(
@@ -249,20 +250,26 @@ def from_cohorts(flat: Flat, cohorts: list[dict]) -> RunState:
   run_keys = ("key", "t", "failed_at", "cov_counts", "cov_log", "win_counts", "win_log", "traj_head", "traj_tail")
   cat = lambda key: jnp.concatenate([d[key] for d in cohorts])
   learner, s, pi_log, j_log = [], [], [], []
+  flat_c = lambda x: x.reshape((-1,) + x.shape[2:])
   for k in range(len(flat.parts)):
-    mine = [(pl, d) for pl, d in zip(flat.places, cohorts) if pl.part == k]
-    flat_c = lambda x: x.reshape((-1,) + x.shape[2:])
+    mine = [(pl, d) for pl, d in zip(flat.places, cohorts, strict=False) if pl.part == k]
     learner.append(jax.tree.map(lambda *xs: jnp.concatenate([flat_c(x) for x in xs]),
                                 *[d["learner"] for _, d in mine]))
     s.append(jnp.concatenate([flat_c(d["s"]) for _, d in mine]))
     pi_log.append(jnp.concatenate([flat_c(d["pi_log"].transpose(0, 2, 1)) for _, d in mine]))
     j_log.append(jnp.concatenate([flat_c(d["j_log"].transpose(0, 2, 1)) for _, d in mine]))
   record = []
-  for pl, d in zip(flat.places, cohorts):
+  for pl, d in zip(flat.places, cohorts, strict=False):
     rec = d["record"].reshape(pl.runs, -1, pl.robots, 2).transpose(0, 2, 1, 3)
     record.append(rec.reshape(pl.runs * pl.robots, -1, 2))
-  return RunState(learner=tuple(learner), s=tuple(s), pi_log=tuple(pi_log), j_log=tuple(j_log), record=jnp.concatenate(record),
-                  **{k: cat(k) for k in run_keys})
+  return RunState(
+    learner=tuple(learner),
+    s=tuple(s),
+    pi_log=tuple(pi_log),
+    j_log=tuple(j_log),
+    record=jnp.concatenate(record),
+    **{k: cat(k) for k in run_keys},
+  )
 
 
 def streams_to_cohorts(flat: Flat, ys: Streams) -> list[Streams]:

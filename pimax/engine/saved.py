@@ -45,16 +45,13 @@ class SavedCohort:
     return out
 
   @classmethod
-  def from_tree(cls, tree: dict) -> "SavedCohort":
+  def from_tree(cls, tree: dict) -> SavedCohort:
     """A checkpoint written before `j_log` existed has none: NaN there (J was not logged)."""
     tree = dict(tree)
     if "j_log" not in tree:
       tree["j_log"] = tree["pi_log"] * float("nan")  # NumPy or JAX alike, the same shape (and sharding)
     return cls(**{**tree, "learner": rule.LearnerState(**tree["learner"])})
 
-  def runs(self, n: int) -> "SavedCohort":
+  def runs(self, n: int) -> SavedCohort:
     """The first n runs (the real ones of a padded cohort)."""
     return jax.tree.map(lambda x: x[:n], self)
-
-  def replace(self, **kw) -> "SavedCohort":
-    return dataclasses.replace(self, **kw)

@@ -22,7 +22,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec as P
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from pimax.chain import model as chain_model
 from pimax.engine import sharding, simulator
@@ -44,6 +45,7 @@ def _build(plan: Plan, group: GroupSpec, mesh, threads: int | None) -> World:
   """The group's MJX world (``threads`` is MuJoCo C's and unused here)."""
   from pimax.chain import step as chain_step
   chains, impl = group.chains, plan.impl
+  assert impl is not None  # an MJX plan names its implementation
   points, point_of = simulator.points_of(plan, group)
   mj_models = [chain_model.build(chains, p) for p in points]
   # One MJX model per distinct physics point; leaves that differ between points are
@@ -54,7 +56,8 @@ def _build(plan: Plan, group: GroupSpec, mesh, threads: int | None) -> World:
   mx = [chain_step.put_model(m, impl=impl) for m in mj_models]
   flat = [jax.tree.flatten(x) for x in mx]
   treedef = flat[0][1]
-  leaves, axes = [], []
+  leaves: list = []
+  axes: list[int | None] = []
   for i, leaf in enumerate(flat[0][0]):
     vals = [np.asarray(f[0][i]) for f in flat]
     if all(np.array_equal(vals[0], v) for v in vals[1:]):
@@ -85,7 +88,7 @@ def _advance(worlds, models, datas, commands, frozen) -> tuple[StepOut, ...]:
   """Each group's worlds one control step further. ``frozen`` worlds step too; the caller
   keeps their old data."""
   out = []
-  for world, model, data, cmd in zip(worlds, models, datas, commands):
+  for world, model, data, cmd in zip(worlds, models, datas, commands, strict=False):
     d, sens, pos = jax.vmap(world.step, in_axes=(world.model_axes, 0, 0))(model, data, cmd)
     out.append(StepOut(data=d, sensors=sens, positions=pos, bad=jax.vmap(world_bad)(d)))
   return tuple(out)
@@ -120,6 +123,7 @@ def _first_sensors(world: World, model, data):
 def _chain_states(world: World, model, data) -> list:
   """Per slot, (W, n_k) the integration state of each world's chain in that slot."""
   from mujoco import mjx
+
   from pimax.chain import step as chain_step
   mx0 = jax.tree.map(lambda x, a: x if a is None else x[0], model, world.model_axes)
   full = jax.vmap(lambda d: mjx.get_state(mx0, d, chain_step.STATE_SPEC))(data)
@@ -129,11 +133,12 @@ def _chain_states(world: World, model, data) -> list:
 def _from_chain_states(world: World, model, states: list):
   """Worlds (W,) from per-slot chain states (each (W, n_k)); the inverse of `chain_states`."""
   from mujoco import mjx
+
   from pimax.chain import step as chain_step
   mx0 = jax.tree.map(lambda x, a: x if a is None else x[0], model, world.model_axes)
   d0 = world.data0
   full = jnp.zeros((states[0].shape[0], world.state_size), states[0].dtype)
-  for m, s in zip(world.state_maps, states):
+  for m, s in zip(world.state_maps, states, strict=False):
     full = full.at[:, m].set(s)
   return jax.vmap(lambda s: mjx.set_state(mx0, d0, s, chain_step.STATE_SPEC))(full)
 

@@ -30,12 +30,14 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec as P
 from jax.experimental.buffer_callback import buffer_callback
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 from mujoco import batch as mj_batch
 
 from pimax import machine
-from pimax.chain import model as chain_model, state as chain_state
+from pimax.chain import model as chain_model
+from pimax.chain import state as chain_state
 from pimax.engine import sharding, simulator
 from pimax.engine.plan import GroupSpec, Plan
 from pimax.engine.simulator import BLOWUP_QVEL, StepOut
@@ -185,7 +187,7 @@ def _advance(worlds, models, datas, commands, frozen) -> tuple[StepOut, ...]:
   conversions cost ~0.2 ms a control step here); the rows are updated in place.
   """
   shapes = []
-  for w, rows in zip(worlds, datas):
+  for w, rows in zip(worlds, datas, strict=False):
     n, r = rows.shape[0], w.spec.n_robots
     shapes.append((jax.ShapeDtypeStruct(rows.shape, jnp.uint32), jax.ShapeDtypeStruct((n, 2 * r), jnp.float32),
                    jax.ShapeDtypeStruct((n, r, 2), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.bool_)))
@@ -196,7 +198,7 @@ def _advance(worlds, models, datas, commands, frozen) -> tuple[StepOut, ...]:
       rows, cmd, fr = (np.asarray(a) for a in args[3 * k:3 * k + 3])
       _step(w.host, dev, rows, cmd, fr, *(np.asarray(o) for o in out[k]))
 
-  args = [x for trio in zip(datas, (jnp.clip(c, -1.0, 1.0) for c in commands), frozen) for x in trio]
+  args = [x for trio in zip(datas, (jnp.clip(c, -1.0, 1.0) for c in commands), frozen, strict=False) for x in trio]
   # Input 1 + 3k (group k's rows) is output 4k (its new rows): stepped in place.
   alias = {1 + 3 * k: 4 * k for k in range(len(worlds))}
   out = buffer_callback(host_step, tuple(shapes), input_output_aliases=alias)(jax.lax.axis_index("runs"), *args)
@@ -234,7 +236,7 @@ def _chain_states(world: World, model, data) -> list:
 def _from_chain_states(world: World, model, states: list):
   """Rows (W, 2 nstate) from per-slot chain states; the inverse of `chain_states`."""
   full = jnp.zeros((states[0].shape[0], 2 * world.state_size), jnp.uint32)
-  for m, s in zip(world.state_maps, states):
+  for m, s in zip(world.state_maps, states, strict=False):
     full = full.at[:, _words(m)].set(s)
   return full
 

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-from typing import TYPE_CHECKING, Any, ContextManager, Protocol, runtime_checkable
+from contextlib import AbstractContextManager
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import jax
 import numpy as np
@@ -87,7 +88,7 @@ class Simulator(Protocol):
   # -- static, on the host
   def build(self, plan: Plan, group: GroupSpec, mesh, threads: int | None) -> World: ...
   def mesh_backend(self, plan: Plan) -> str | None: ...  # the JAX backend of the mesh (None: the default)
-  def precision(self, plan: Plan) -> ContextManager: ...  # around every traced function
+  def precision(self, plan: Plan) -> AbstractContextManager: ...  # around every traced function
   def threads(self, threads: int | None) -> int | None: ...  # the physics threads a run records
   def describe(self, plan: Plan, threads: int | None) -> str: ...  # the plan line's "physics: ..."
   def describe_record(self, layout: dict, segment: dict, software: dict) -> str: ...  # a finished run's

@@ -66,7 +66,7 @@ def optimum_rows(res: results.Results) -> list[dict]:
 
 def _per_run(rows: list[dict], label: str, family: str, key: str) -> dict[int, float]:
   """{run: the mean of ``key`` over the run's controllers} for one configuration and family."""
-  by = {}
+  by: dict[int, list] = {}
   for r in rows:
     if r["label"] == label and r["family"] == family:
       by.setdefault(int(r["run"]), []).append(r[key])
@@ -77,11 +77,13 @@ def values(res: results.Results, point, key: str, opt: list[dict] | None = None)
   """One metric per run of a report point; J from optimum.csv where the summary lacks it."""
   opt = optimum_rows(res) if opt is None and key in (J_KEY, SHARE[0]) else opt
   if key == SHARE[0]:
+    assert opt is not None  # optimum_rows returns a list, empty where there is no optimum/
     share = [dict(r, share=r["j_learned"] / r["j_best"]) for r in opt if r["family"] == "full"]
     by = _per_run(share, point.cohort.label, "full", "share")
     return np.array([by.get(int(r["run"]), math.nan) for r in point.rows])
   x = results.finite(point.rows, key)
   if key == J_KEY and not np.isfinite(x).any():
+    assert opt is not None
     j = _per_run(opt, point.cohort.label, "full", "j_learned")
     x = np.array([j.get(int(r["run"]), math.nan) for r in point.rows])
   return x
@@ -113,9 +115,9 @@ def compare(res: results.Results, base: results.Results, points) -> list[dict]:
                       mean_base=float(np.nanmean(y)) if np.isfinite(y).any() else None,
                       text=stats.mean_sd(x), text_base=stats.mean_sd(y), p_value=two_sided(x, y),
                       values=x.tolist(), base_values=y.tolist()))
-  adjusted = stats.holm([r["p_value"] for r in out]) if out else []
+  adjusted: list = list(stats.holm([r["p_value"] for r in out])) if out else []
   size = int(np.isfinite([r["p_value"] for r in out]).sum()) if out else 0
-  for r, a in zip(out, adjusted):
+  for r, a in zip(out, adjusted, strict=False):
     r["p_holm"] = float(a) if np.isfinite(a) else None
     r["p_value"] = r["p_value"] if np.isfinite(r["p_value"]) else None
     r["family_size"] = size
@@ -158,7 +160,7 @@ def geometry(res: results.Results, opt: list[dict] | None = None) -> list[dict]:
   opt = optimum_rows(res) if opt is None else opt
   out = []
   for label in dict.fromkeys(r["label"] for r in opt if r["family"] == "split-subfamily"):
-    mean_ratio = lambda fam: {k: float(np.mean(v)) for k, v in _group(opt, label, fam).items()}
+    mean_ratio = lambda fam, label=label: {k: float(np.mean(v)) for k, v in _group(opt, label, fam).items()}
     full, split = mean_ratio("full-from-product"), mean_ratio("split-subfamily")
     runs = sorted(full.keys() & split.keys())
     f, s = np.array([full[k] for k in runs]), np.array([split[k] for k in runs])
@@ -175,8 +177,8 @@ def geometry(res: results.Results, opt: list[dict] | None = None) -> list[dict]:
                       "than the split subfamily, from the same product starts", pairs=len(runs),
                       full=float(np.mean(x)), split=float(np.mean(y)), p_value=p, p_opposite=opposite,
                       seeds_full_higher=int((x > y).sum())))
-  adjusted = stats.holm([r["p_value"] for r in out]) if out else []
-  for r, a in zip(out, adjusted):
+  adjusted: list = list(stats.holm([r["p_value"] for r in out])) if out else []
+  for r, a in zip(out, adjusted, strict=False):
     r["p_holm"] = float(a)
     r["family_size"] = len(out)
     r["held"] = bool(r["p_value"] < ALPHA)
@@ -185,7 +187,7 @@ def geometry(res: results.Results, opt: list[dict] | None = None) -> list[dict]:
 
 
 def _group(opt, label, family) -> dict[int, list[float]]:
-  by = {}
+  by: dict[int, list[float]] = {}
   for r in opt:
     if r["label"] == label and r["family"] == family:
       by.setdefault(int(r["run"]), []).extend(np.asarray(r["ratios"], float).tolist())
@@ -212,23 +214,32 @@ def markdown(res: results.Results, base: results.Results | None, compared: list[
            f"{fmt_p(r['p_holm'])} | {reading(r)} |" for r in compared]
     md += [""]
   if attained:
-    md += ["## The attainable maximum on the learned models (`optimum/`)", "",
-           "J learned: the final policy's J on its final model; attainable: the best J natural-gradient ascent found on "
-           "that model over the controller's own family (mean ± sd over controllers). Median start: the median over "
-           "controllers of where the median start ends, as a share of the best.", "",
-           "| config | controllers | J learned [bits] | J attainable [bits] | learned / attainable | median start | "
-           "starts within 1 % | low-visit mass (median) |", "|---|---|---|---|---|---|---|---|"]
+    md += [
+      "## The attainable maximum on the learned models (`optimum/`)",
+      "",
+      "J learned: the final policy's J on its final model; attainable: the best J natural-gradient ascent found on "
+      "that model over the controller's own family (mean ± sd over controllers). Median start: the median over "
+      "controllers of where the median start ends, as a share of the best.",
+      "",
+      "| config | controllers | J learned [bits] | J attainable [bits] | learned / attainable | median start | "
+      "starts within 1 % | low-visit mass (median) |",
+      "|---|---|---|---|---|---|---|---|",
+    ]
     md += [f"| {a['label']} | {a['controllers']} | {a['j_learned']:.3f} ± {a['j_learned_sd']:.3f} | "
            f"{a['j_best']:.3f} ± {a['j_best_sd']:.3f} | {a['learned_over_best']:.2f} | {a['median_start']:.2f} | "
            f"{100 * a['share_within_1pct']:.0f} % | {a['low_visit_mass_median']:.2g} |" for a in attained]
     md += [""]
   if geo:
-    md += ["### The geometric hypothesis", "",
-           "Per seed, the mean over its controllers and starts; one-sided Wilcoxon signed-rank over the seeds, in the "
-           f"hypothesis's direction (p) and the opposite one; Holm over the {len(geo)} tests. It tests the geometry of J "
-           "on the combined controllers' own models, not what two split learners do on theirs.", "",
-           "| finding | pairs | full | split | seeds full higher | p | p opposite | Holm p | reading |",
-           "|---|---|---|---|---|---|---|---|---|"]
+    md += [
+      "### The geometric hypothesis",
+      "",
+      "Per seed, the mean over its controllers and starts; one-sided Wilcoxon signed-rank over the seeds, in the "
+      f"hypothesis's direction (p) and the opposite one; Holm over the {len(geo)} tests. It tests the geometry of J "
+      "on the combined controllers' own models, not what two split learners do on theirs.",
+      "",
+      "| finding | pairs | full | split | seeds full higher | p | p opposite | Holm p | reading |",
+      "|---|---|---|---|---|---|---|---|---|",
+    ]
     md += [f"| {g['finding']} | {g['pairs']} | {g['full']:.3f} | {g['split']:.3f} | {g['seeds_full_higher']} | "
            f"{fmt_p(g['p_value'])} | {fmt_p(g['p_opposite'])} | {fmt_p(g['p_holm'])} | "
            f"{'**held**, also under Holm' if g['held_holm'] else ('held alone' if g['held'] else 'not shown')} |"

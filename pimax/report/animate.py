@@ -17,7 +17,6 @@ import numpy as np
 from pimax import results
 from pimax.report import figures
 
-
 GIF_DPI = 56  # with the default 40 frames, results/paper's six panels come to under 1 MB
 
 
@@ -58,7 +57,7 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
   for ax in axes.flat[n:]:
     ax.axis("off")
   artists = []
-  for ax, c, p in zip(axes.flat, cohorts, pos):
+  for ax, c, p in zip(axes.flat, cohorts, pos, strict=False):
     ax.set_aspect("equal")
     ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{c.label}, seed {c.spec.runs[0].seed}")
     ax.add_patch(plt.Rectangle((-side / 2, -side / 2), side, side, fill=False, color="0.3", lw=2))
@@ -75,7 +74,7 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
   def draw(k):
     t = idx[k]
     for ax, p, discs, link, trail, centre in artists:
-      for disc, xy in zip(discs, p[t]):
+      for disc, xy in zip(discs, p[t], strict=False):
         disc.center = tuple(xy)
       link.set_data(p[t, :, 0], p[t, :, 1])
       trail.set_data(p[max(0, t - 300):t + 1, centre, 0], p[max(0, t - 300):t + 1, centre, 1])

@@ -66,7 +66,7 @@ def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, step
   zoom = steps * control_dt / MIN > 10
   rows_per = 2 if zoom else 1
   fig, axes, cols = _grid(len(cohorts), 4.3, 2.6 * rows_per + 0.4, rows_per=rows_per)
-  for i, (c, pi) in enumerate(zip(cohorts, pi_logs)):
+  for i, (c, pi) in enumerate(zip(cohorts, pi_logs, strict=False)):
     panels = [axes[rows_per * (i // cols) + k][i % cols] for k in range(rows_per)]
     t = (np.arange(pi.shape[1]) + 1) * log_every * control_dt / MIN
     mean = pi.mean(-1)  # (runs, L): mean over controllers
@@ -74,17 +74,23 @@ def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, step
     seed = int(c.runs[0].seed)
     seeds = len({r.seed for r in c.runs})
     over = "seeds" if seeds == len(mean) else "runs"  # a sweep's points pooled: say so
-    for ax, keep in zip(panels, (np.ones_like(t, bool), t <= 5.0)):
+    for ax, keep in zip(panels, (np.ones_like(t, bool), t <= 5.0), strict=False):
       for k in range(pi.shape[2]):
-        ax.plot(t[keep], pi[0, keep, k], color="0.65", lw=0.6, label=f"each controller of seed {seed}" if k == 0 else None)
-      ax.plot(t[keep], np.nanmedian(mean, 0)[keep], color="k", lw=1.5, label=f"mean over controllers, median over {over}")
+        ax.plot(
+          t[keep], pi[0, keep, k], color="0.65", lw=0.6, label=f"each controller of seed {seed}" if k == 0 else None
+        )
+      ax.plot(
+        t[keep], np.nanmedian(mean, 0)[keep], color="k", lw=1.5, label=f"mean over controllers, median over {over}"
+      )
       if len(mean) > 1:
         ax.fill_between(t[keep], np.nanpercentile(mean, 10, 0)[keep], np.nanpercentile(mean, 90, 0)[keep],
                         color="k", alpha=0.15, lw=0, label=f"10-90 % of {over}")
       ax.axhline(bound, color="tab:red", ls="--", lw=0.8, label="bound log2 S (S sensor states)")
       ax.set(ylabel="intrinsic PI [bits]", ylim=(0, bound * 1.08), xlabel="simulated time [min]")
     pooled = "" if over == "seeds" else f" ({seeds} seeds × {len(mean) // seeds} points of the sweep, pooled)"
-    panels[0].set_title(f"{c.label}: {len(mean)} {over}{pooled}, bound {bound:.2f} bits", fontsize=10 if pooled else None)
+    panels[0].set_title(
+      f"{c.label}: {len(mean)} {over}{pooled}, bound {bound:.2f} bits", fontsize=10 if pooled else None
+    )
     if zoom:
       panels[1].set_title("the first 5 minutes" + (f" after the branch at step {after_step:,}" if after_step else ""),
                           fontsize=9)
@@ -155,7 +161,7 @@ def _centres(c) -> list[str]:
   one = [f"{bin_centre(k, b):+.2f}" for k in range(b)]
   if c.spec.control == "split":
     return one
-  return [f"{one[l]}|{one[r]}" for r, l in (split_index(s, b)[::-1] for s in range(b * b))]
+  return [f"{one[left]}|{one[r]}" for r, left in (split_index(s, b)[::-1] for s in range(b * b))]
 
 
 def policies(path, res: results.Results):
@@ -172,7 +178,11 @@ def policies(path, res: results.Results):
     labels = _centres(c)
     ax = axes[0][i]
     im = ax.imshow(alpha, vmin=0, vmax=1, cmap="viridis", origin="lower")
-    ax.set(title=f"{c.label}: alpha(a|s)", xlabel="action a: commanded wheel velocity", ylabel="sensor state s: wheel velocity")
+    ax.set(
+      title=f"{c.label}: alpha(a|s)",
+      xlabel="action a: commanded wheel velocity",
+      ylabel="sensor state s: wheel velocity",
+    )
     axes[1][i].bar(range(S), ps, color="tab:blue")
     axes[1][i].set(xlabel="sensor state s: wheel velocity", ylabel="p(s)", xlim=(-0.5, S - 0.5))
     if S <= 16:
@@ -193,7 +203,7 @@ def transients(path, analysis: results.Results, steps: int = 150):
   n = len(analysis.cohorts)
   fig, axes = p.subplots(n, 1, figsize=(8.5, 2.2 * n), squeeze=False, layout="constrained")
   dt = analysis.control_dt
-  for ax, c in zip(axes[:, 0], analysis.cohorts):
+  for ax, c in zip(axes[:, 0], analysis.cohorts, strict=False):
     z = c.arrays()
     r = c.spec.robots
     k = r // 2
@@ -227,7 +237,7 @@ def sweep_lines(rows, key: str, by=()) -> dict:
     return tuple((0, float(v), "") if isinstance(v, (int, float)) else (1, 0.0, str(v)) for v in g)
   groups = sorted({ident(r) for r in rows}, key=order)
   varies = [i for i in range(len(group_keys)) if len({g[i] for g in groups}) > 1]
-  lines = {}
+  lines: dict = {}
   for g in groups:
     sub = [r for r in rows if ident(r) == g]
     xs = sorted({float(r[key]) for r in sub})
@@ -334,7 +344,7 @@ def optimum(out, rows) -> list[str]:
   combined = [lab for lab in labels if any(r["label"] == lab and r["family"] == "split-subfamily" for r in rows)]
   if combined:
     fig, axes = p.subplots(1, len(combined), figsize=(3.2 * len(combined), 3.3), layout="constrained", squeeze=False)
-    for ax, lab in zip(axes[0], combined):
+    for ax, lab in zip(axes[0], combined, strict=False):
       data = [np.concatenate([np.asarray(r["ratios"]) for r in rows if r["label"] == lab and r["family"] == fam])
               for fam in ("full-from-product", "split-subfamily")]
       ax.boxplot(data, showfliers=False)
@@ -348,14 +358,17 @@ def optimum(out, rows) -> list[str]:
 def against(path, compared: list[dict], base_name: str):
   """`report --against`: per metric, every shared configuration's runs here beside the base's
   (one dot per seed, the bar its mean), a star where Holm's correction keeps the difference."""
-  p = plt()
+  plt()
   metrics = list(dict.fromkeys(r["metric"] for r in compared))
   fig, axes, cols = _grid(len(metrics), 4.2, 3.3)
   for k, metric in enumerate(metrics):
     ax = axes[k // cols][k % cols]
     mine = [r for r in compared if r["metric"] == metric]
     for i, r in enumerate(mine):
-      for off, vals, colour, lab in ((-0.18, r["values"], "tab:blue", "here"), (0.18, r["base_values"], "0.5", base_name)):
+      for off, vals, colour, lab in (
+        (-0.18, r["values"], "tab:blue", "here"),
+        (0.18, r["base_values"], "0.5", base_name),
+      ):
         v = np.asarray(vals, float)
         v = v[np.isfinite(v)]
         if len(v):

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import math
 import pathlib
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def points(res: results.Results) -> list[Point]:
     by: dict = {}
     for j, row in enumerate(c.rows):
       by.setdefault(tuple(row.get(k) for k in axes), []).append(j)
-    out += [Point(c, tuple(zip(axes, key)), np.asarray(idx)) for key, idx in by.items()]
+    out += [Point(c, tuple(zip(axes, key, strict=False)), np.asarray(idx)) for key, idx in by.items()]
   return out
 
 
@@ -92,7 +93,7 @@ def corrected(found: list[dict]) -> list[dict]:
   for fam in dict.fromkeys(f["family"] for f in out):
     members = [f for f in out if f["family"] == fam]
     adjusted = stats.holm([np.nan if f["p_value"] is None else f["p_value"] for f in members])
-    for f, p in zip(members, adjusted):
+    for f, p in zip(members, adjusted, strict=False):
       f["p_holm"] = None if not np.isfinite(p) else float(p)
       f["family_size"] = len(members)
       f["held_holm"] = bool(f["held"] and (len(members) == 1 or (f["p_holm"] is not None and f["p_holm"] < ALPHA)))
@@ -125,8 +126,9 @@ def findings(res: results.Results, incremental: results.Results | None = None) -
   for b, values in keys:
     here = [p for p in pts if p.spec.bins == b and p.values == values]
     sfx = (f" (bins {b})" if len(res.bins) > 1 else "") + (f" ({_values_text(values)})" if values else "")
-    find = lambda robots, control: next((p for p in here if (p.spec.robots, p.spec.control) == (robots, control)),
-                                        None)
+    find = lambda robots, control, here=here: next(
+      (p for p in here if (p.spec.robots, p.spec.control) == (robots, control)), None
+    )
     if learned:
       # 1. The rule raises intrinsic PI in every configuration: final > first logged value over seeds.
       tests = {p.cohort.label: stats.mann_whitney_greater(*p.mean_pi()[::-1]) for p in here}
@@ -316,26 +318,38 @@ def _figures(res: results.Results) -> list[str]:
   return made
 
 
-def _markdown(res: results.Results, parts: list, found: list, made: list, joined: bool, extra: list = ()) -> str:
+def _markdown(res: results.Results, parts: list, found: list, made: list, joined: bool, extra: Sequence = ()) -> str:
   """report.md: what ran where, the table of final values, the findings, the figures."""
   steps, dt = res.exp.steps, res.control_dt
   where = res.where if not joined else "; ".join(f"{', '.join(c.label for c in p.cohorts)} from {p.dir}: {p.where}"
                                                     for p in parts)
-  md = [f"# {res.exp.name}: report", "",
-        f"{len(res.rows)} runs, {steps:,} control steps each ({steps * dt / 3600:.2f} simulated hours at "
-        f"{dt:g} s per control step){';' if joined else ','} {where}. {sum(r['status'] == 'failed' for r in res.rows)} run(s) "
-        f"failed.", "",
-        "## Final values (mean ± sd over seeds; CI: 95 % bootstrap of the mean)", "", table(res), "",
-        "Recorded PI: plug-in and Miller–Madow I(X_t; X_t+1) per robot over the last "
-        f"{min(res.exp.metrics.record_window, steps):,} steps; each beside its null: the same estimator with the "
-        f"pairing broken ({res.exp.metrics.null_shifts} circular shifts), i.e. that estimator's bias. "
-        + estimators_note(parts), "",
-        "## Findings", "",
-        f"Each finding names its test, at α = {ALPHA}. Where a sweep repeats a comparison at several points "
-        "(bin counts, physics values), Holm's step-down correction runs over those points (the last column, of "
-        "how many); a claim about one point needs it, a claim that holds at every point does not. "
-        f"'Not shown' means the test did not reach α with {res.exp.seeds} seeds: not that the effect is absent.", "",
-        "| finding | test | reading | result | p | Holm p (of) |", "|---|---|---|---|---|---|"]
+  md = [
+    f"# {res.exp.name}: report",
+    "",
+    f"{len(res.rows)} runs, {steps:,} control steps each ({steps * dt / 3600:.2f} simulated hours at "
+    f"{dt:g} s per control step){';' if joined else ','} {where}. "
+    f"{sum(r['status'] == 'failed' for r in res.rows)} run(s) "
+    f"failed.",
+    "",
+    "## Final values (mean ± sd over seeds; CI: 95 % bootstrap of the mean)",
+    "",
+    table(res),
+    "",
+    "Recorded PI: plug-in and Miller–Madow I(X_t; X_t+1) per robot over the last "
+    f"{min(res.exp.metrics.record_window, steps):,} steps; each beside its null: the same estimator with the "
+    f"pairing broken ({res.exp.metrics.null_shifts} circular shifts), i.e. that estimator's bias. "
+    + estimators_note(parts),
+    "",
+    "## Findings",
+    "",
+    f"Each finding names its test, at α = {ALPHA}. Where a sweep repeats a comparison at several points "
+    "(bin counts, physics values), Holm's step-down correction runs over those points (the last column, of "
+    "how many); a claim about one point needs it, a claim that holds at every point does not. "
+    f"'Not shown' means the test did not reach α with {res.exp.seeds} seeds: not that the effect is absent.",
+    "",
+    "| finding | test | reading | result | p | Holm p (of) |",
+    "|---|---|---|---|---|---|",
+  ]
   for f in found:
     holm = "" if f.get("family_size", 1) == 1 else f"{_fmt_p(f.get('p_holm'))} ({f['family_size']})"
     md.append(f"| {f['finding']} | {f['test']} | {verdict(f, res.exp.seeds)} | {f['summary']} | "
@@ -367,7 +381,7 @@ def report(d: pathlib.Path, incremental: pathlib.Path | None = None, upscaled: p
   up = results.load(upscaled) if upscaled else None
   scr = results.load(scratch) if scratch else None
   made = _figures(res)
-  if compared:
+  if compared and base is not None:
     figures.against(res.dir / "figures" / "against.png", compared, base.dir.name)
     made.append("against.png")
   found = findings(res, inc)

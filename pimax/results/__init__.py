@@ -19,13 +19,45 @@ config.json recorded them, the summary rows with numbers as numbers, every cohor
 for resume, analyze, branch and report. Reading a results directory imports neither JAX nor
 MuJoCo.
 """
-from pimax.results.files import (CohortInfo, NotResults, atomic, atomic_text, branch_step, checkpoint_steps,
-                                 cohorts_of, read_config, read_seed, read_timing, write_config, write_seed,
-                                 write_timing)
+from pimax.results.files import (
+                                 CohortInfo,
+                                 NotResults,
+                                 atomic,
+                                 atomic_text,
+                                 branch_step,
+                                 checkpoint_steps,
+                                 cohorts_of,
+                                 read_config,
+                                 read_seed,
+                                 read_timing,
+                                 write_config,
+                                 write_seed,
+                                 write_timing,
+)
 from pimax.results.read import JOINABLE, CohortResult, Results, finite, join, load
 from pimax.results.slim import slim
-from pimax.results.write import METRICS, SUMMARY, write
+from pimax.results.write import write
 
-__all__ = ["atomic", "atomic_text", "CohortInfo", "CohortResult", "JOINABLE", "METRICS", "NotResults", "Results", "SUMMARY", "branch_step",
-           "checkpoint_steps", "cohorts_of", "finite", "join", "load", "read_config", "read_seed", "read_timing",
-           "slim", "write", "write_config", "write_seed", "write_timing"]
+__all__ = [
+  "atomic",
+  "atomic_text",
+  "CohortInfo",
+  "CohortResult",
+  "JOINABLE",
+  "NotResults",
+  "Results",
+  "branch_step",
+  "checkpoint_steps",
+  "cohorts_of",
+  "finite",
+  "join",
+  "load",
+  "read_config",
+  "read_seed",
+  "read_timing",
+  "slim",
+  "write",
+  "write_config",
+  "write_seed",
+  "write_timing",
+]

@@ -97,7 +97,7 @@ def read_config(d: pathlib.Path) -> tuple[cfg.Experiment, dict]:
   try:
     meta = json.loads(f.read_text())
   except (json.JSONDecodeError, UnicodeDecodeError) as e:
-    raise NotResults(f"{f}: not valid JSON ({e})")
+    raise NotResults(f"{f}: not valid JSON ({e})") from e
   version = meta.get("schema_version")
   if version != cfg.SCHEMA_VERSION:
     raise NotResults(f"{d}: config.json schema version {version or 1}, this pimax reads "
@@ -110,7 +110,7 @@ def read_config(d: pathlib.Path) -> tuple[cfg.Experiment, dict]:
   try:
     exp = cfg.from_dict(meta["experiment"])
   except cfg.ConfigError as e:
-    raise NotResults(f"{f}: {e}")
+    raise NotResults(f"{f}: {e}") from e
   return exp, meta
 
 

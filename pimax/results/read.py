@@ -95,7 +95,7 @@ class Results:
         return c
     return None
 
-  def analysis(self) -> "Results | None":
+  def analysis(self) -> Results | None:
     d = self.dir / "analysis"
     return load(d) if (d / "summary.csv").is_file() else None
 
@@ -121,8 +121,10 @@ def load(d: pathlib.Path, arrays: bool = True) -> Results:
       rows = [types.MappingProxyType({k: _typed(v) for k, v in r.items()}) for r in csv.DictReader(f)]
   elif arrays:
     raise NotResults(f"{d}: no summary.csv (the run has not finished: `pimax resume {d}`)")
-  cohorts = tuple(CohortResult(c.index, c, tuple(r for r in rows if r["cohort"] == c.index), d / f"cohort_{c.index}.npz")
-                  for c in cohorts_of(exp, meta))
+  cohorts = tuple(
+    CohortResult(c.index, c, tuple(r for r in rows if r["cohort"] == c.index), d / f"cohort_{c.index}.npz")
+    for c in cohorts_of(exp, meta)
+  )
   return Results(dir=d, exp=exp, meta=meta, rows=tuple(rows), cohorts=cohorts)
 
 

@@ -166,8 +166,8 @@ def join_seeds(parts: list[Results], out: pathlib.Path) -> Results:
   write_config(out, meta)
   _write_timing(out, parts)
   _write_arrays(out, records, src, parts)
-  analyses = [p.analysis() for p in parts]
-  if all(a is not None for a in analyses):
+  analyses = [a for a in (p.analysis() for p in parts) if a is not None]
+  if len(analyses) == len(parts):
     join_seeds(analyses, out / "analysis")
   _write_summary(out, records, src, parts)
   return load(out)

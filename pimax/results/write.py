@@ -11,12 +11,6 @@ import numpy as np
 from pimax import config as cfg
 from pimax.results.files import atomic
 
-SUMMARY = ("run", "cohort", "label", "robots", "control", "bins", "seed")
-METRICS = ("status", "failed_at", "intrinsic_pi_final", "intrinsic_pi_bound", "recorded_pi", "recorded_pi_mm",
-           "recorded_pi_null", "recorded_pi_null_sd", "recorded_pi_mm_null", "recorded_pi_mm_null_sd",
-           "coverage_entropy_final", "windowed_coverage_mean")
-
-
 
 def _row_values(exp: cfg.Experiment, run: cfg.Run) -> dict:
   out = {f"physics.{k}": v for k, v in run.physics}
@@ -25,12 +19,13 @@ def _row_values(exp: cfg.Experiment, run: cfg.Run) -> dict:
   return out
 
 
-def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], finals: list, streams: list,
+def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list, finals: list, streams: list,
           seeded: dict | None = None, writer: bool = True) -> list[dict]:
   """summary.csv and cohort_<i>.npz from the final state: per cohort (`CohortInfo`), host
-  arrays of its real runs (`saved`: the engine's `SavedCohort`s, or anything with their fields; `finals`: recorded PI
-  plug-in, Miller–Madow and their nulls, each cohort's `engine.finals.Finals` or the like; `streams`: the analysis streams or None); ``seeded``: per
-  cohort index the seeded policies of a combined-from-split branch (`write_seed`'s dict). Each
+  arrays of its real runs (`saved`: the engine's `SavedCohort`s, or anything with their fields;
+  `finals`: recorded PI plug-in, Miller–Madow and their nulls, each cohort's `engine.finals.Finals`
+  or the like; `streams`: the analysis streams or None); ``seeded``: per cohort index the
+  seeded policies of a combined-from-split branch (`write_seed`'s dict). Each
   estimator's null is its own: recorded_pi_null (plug-in) beside recorded_pi, and
   recorded_pi_mm_null (Miller–Madow) beside recorded_pi_mm.
   Returns the summary rows; ``writer`` false (a process other than the first) writes nothing.
@@ -48,20 +43,30 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
   out = pathlib.Path(out)
   seeded = seeded or {}
   rows = []
-  for c, arr, fin, ys in zip(cohorts, saved, finals, streams):
+  for c, arr, fin, ys in zip(cohorts, saved, finals, streams, strict=False):
     i = c.index
     plug, mm, null, mm_null = (np.array(x, dtype=np.float64) for x in (fin.plug, fin.mm, fin.null, fin.mm_null))
     failed = arr.failed_at >= 0
     for x in (plug, mm, null, mm_null):
       x[failed] = np.nan
     arrays = dict(
-        run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
-        log_step=np.arange(1, arr.pi_log.shape[1] + 1) * exp.metrics.log_every,
-        intrinsic_pi=arr.pi_log, pi_at_stationary=arr.j_log, coverage_entropy=arr.cov_log, windowed_coverage=arr.win_log,
-        traj_head=arr.traj_head, traj_tail=arr.traj_tail, recorded_pi=plug, recorded_pi_mm=mm,
-        recorded_pi_null=null, recorded_pi_mm_null=mm_null,
-        coverage_counts=arr.cov_counts, failed_at=arr.failed_at,
-        **{f.name: getattr(arr.learner, f.name) for f in dataclasses.fields(arr.learner)})
+      run_index=np.array([r.index for r in c.runs]),
+      seed=np.array([r.seed for r in c.runs]),
+      log_step=np.arange(1, arr.pi_log.shape[1] + 1) * exp.metrics.log_every,
+      intrinsic_pi=arr.pi_log,
+      pi_at_stationary=arr.j_log,
+      coverage_entropy=arr.cov_log,
+      windowed_coverage=arr.win_log,
+      traj_head=arr.traj_head,
+      traj_tail=arr.traj_tail,
+      recorded_pi=plug,
+      recorded_pi_mm=mm,
+      recorded_pi_null=null,
+      recorded_pi_mm_null=mm_null,
+      coverage_counts=arr.cov_counts,
+      failed_at=arr.failed_at,
+      **{f.name: getattr(arr.learner, f.name) for f in dataclasses.fields(arr.learner)},
+    )
     if ys is not None:
       arrays.update(sensors=ys.sensors, actions=ys.actions, positions=ys.positions)
     if writer:
@@ -80,7 +85,7 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list[dict], fi
   return rows
 
 
-def _row(exp: cfg.Experiment, c, j: int, run: cfg.Run, arr: dict, plug, mm, null, mm_null, failed: bool,
+def _row(exp: cfg.Experiment, c, j: int, run: cfg.Run, arr, plug, mm, null, mm_null, failed: bool,
          seeded: dict | None) -> dict:
   """Run j of cohort c's summary row from its cohort's arrays (``seeded``: its cohort's seeded
   policies, for a combined-from-split branch)."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +17,6 @@ import numpy as np
 import scipy.optimize
 
 from pimax import rule, schedules
-
 
 # --------------------------------------------------------------------------- worlds
 
