@@ -1,4 +1,5 @@
-"""pimax: predictive-information maximisation in many MJX robot chains at once."""
+"""pimax: predictive-information maximisation in many robot chains at once (MuJoCo C threads by
+default, MJX on an accelerator)."""
 
 import os as _os
 import sys as _sys

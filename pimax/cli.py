@@ -1,5 +1,6 @@
-"""pimax: many MJX robot chains learning, with no task and no reward, to maximise the
-predictive information of their own sensors (Zahedi, Ay & Der 2010). See docs/method.md."""
+"""pimax: many robot chains (MuJoCo's C engine on CPU threads by default, MJX on an accelerator)
+learning, with no task and no reward, to maximise the predictive information of their own sensors
+(Zahedi, Ay & Der 2010). See docs/method.md."""
 
 from __future__ import annotations
 

@@ -2,8 +2,9 @@
 
   run       one learning chain: (robots, control, bins, physics point, learning point, seed)
   cohort    the runs of one static shape (robots, control, bins): one batch of learners
-  group     one batched MJX world: the cohorts that step together. A world holds one chain
-            per *slot*; with `fuse = "world"` chains of several lengths share a world
+  group     one batched world (a MuJoCo C Batch or an MJX batch): the cohorts that step
+            together. A world holds one chain per *slot*; with `fuse = "world"` chains of
+            several lengths share a world
   program   one compiled function advancing some groups by a chunk: one for everything
             (`fuse = "length"` or `"world"`), or one per cohort (`fuse = "none"`)
 
