@@ -40,14 +40,10 @@ def build() -> argparse.ArgumentParser:
 
 def _engine_commands(sub, fmt, sets: dict, quiet: dict, threads: dict) -> None:
   """run, resume, analyze: the commands that step the engine."""
-  runp = sub.add_parser(
-    "run",
-    help="run an experiment file",
-    formatter_class=fmt,
-    epilog="Every config key, with its default and what it allows: docs/experiments.md, 'Experiment "
-    "files' (the defaults live in pimax/config/schema.py).",
-    description="Run an experiment file (TOML, see configs/) into a results directory.",
-  )
+  runp = sub.add_parser("run", help="run an experiment file", formatter_class=fmt,
+                        epilog="Every config key, with its default and what it allows: docs/experiments.md, "
+                               "'Experiment files' (the defaults live in pimax/config/schema.py).",
+                        description="Run an experiment file (TOML, see configs/) into a results directory.")
   runp.add_argument("config", type=pathlib.Path, help="experiment file, e.g. configs/default.toml")
   runp.add_argument("--out", type=pathlib.Path, default=None, help="results directory (default: results/<name>)")
   runp.add_argument("--set", **sets)
@@ -97,9 +93,8 @@ def _results_commands(sub, fmt) -> None:
   ani.add_argument("--out", type=pathlib.Path, default=None,
                    help="the file written (default: DIR/figures/chains.gif, or chains.png with --still)")
   ani.add_argument("--seconds", type=float, default=30.0, help="simulated seconds shown")
-  ani.add_argument(
-    "--frames", type=int, default=40, help="frames of the GIF (with the defaults under 1 MB for six panels)"
-  )
+  ani.add_argument("--frames", type=int, default=40,
+                   help="frames of the GIF (with the defaults under 1 MB for six panels)")
   ani.add_argument("--fps", type=int, default=6, help="frames per second of the GIF")
   ani.add_argument("--still", type=float, default=None, metavar="T",
                    help="write one frame, at T simulated seconds, as a PNG instead of the GIF (default: the GIF)")
@@ -112,17 +107,14 @@ def _results_commands(sub, fmt) -> None:
   slim.add_argument("--trajectories", type=int, default=None, metavar="N",
                     help="keep each cohort's centre-robot paths of its first N runs only (default: all)")
   slim.add_argument("--summary-only", action="store_true", help="drop the cohort arrays too (tables, not figures)")
-  slim.add_argument(
-    "--drop-model",
-    action="store_true",
-    help="drop each controller's learned transition model (delta, the largest table; no figure reads it)",
-  )
+  slim.add_argument("--drop-model", action="store_true",
+                    help="drop each controller's learned transition model (delta, the largest table; no figure "
+                         "reads it)")
 
   mig = sub.add_parser("migrate", help="record in DIR's config.json what an earlier pimax left unsaid (once)",
                        formatter_class=fmt)
-  mig.add_argument(
-    "dirs", type=pathlib.Path, nargs="+", metavar="DIR", help="results directories (and their analysis runs)"
-  )
+  mig.add_argument("dirs", type=pathlib.Path, nargs="+", metavar="DIR",
+                   help="results directories (and their analysis runs)")
 
   join = sub.add_parser("join", help="one results directory from parts that ran apart by seeds (and its report)",
                         formatter_class=fmt,
@@ -139,23 +131,16 @@ def _results_commands(sub, fmt) -> None:
                         "(with --like)")
   opt.add_argument("--like", type=pathlib.Path, default=None, metavar="DIR",
                    help="the results directory whose config.json describes the cohort files")
-  opt.add_argument(
-    "--out", type=pathlib.Path, default=None, help="where optimum.csv and the figures go (default: DIR/optimum)"
-  )
+  opt.add_argument("--out", type=pathlib.Path, default=None,
+                   help="where optimum.csv and the figures go (default: DIR/optimum)")
   opt.add_argument("--starts", type=int, default=64, help="random starts per controller")
   opt.add_argument("--eta", type=float, default=4.0, help="the natural-gradient (replicator) step")
-  opt.add_argument(
-    "--max-steps",
-    type=int,
-    default=100_000,
-    help="natural-gradient steps at most per start (a safety cap: converged_share says how many converged)",
-  )
-  opt.add_argument(
-    "--tol",
-    type=float,
-    default=1e-5,
-    help="a start has converged once its natural-gradient residual max|alpha (F - <alpha,F>)| is below this",
-  )
+  opt.add_argument("--max-steps", type=int, default=100_000,
+                   help="natural-gradient steps at most per start (a safety cap: converged_share says how many "
+                        "converged)")
+  opt.add_argument("--tol", type=float, default=1e-5,
+                   help="a start has converged once its natural-gradient residual max|alpha (F - <alpha,F>)| is "
+                        "below this")
   opt.add_argument("--quiet", action="store_true", help="no progress bar")
 
   tab = sub.add_parser("tabular", help="the rule in a tabular world: PI over time and a figure", formatter_class=fmt)
