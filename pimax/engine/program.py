@@ -133,37 +133,24 @@ def build(plan: Plan, mesh=None, threads: int | None = None) -> Engine:
     real = jax.sharding.NamedSharding(mesh, P())
     sizes = tuple(c.size for c in plan.cohorts)
     pads = tuple(np.minimum(np.arange(c.padded), c.size - 1) for c in plan.cohorts)
-    to_checkpoint = jax.jit(
-      lambda models, st: tuple(sv.runs(n) for sv, n in zip(to_saveable(models, st), sizes, strict=False)),
-      out_shardings=real,
-    )
-    from_checkpoint = jax.jit(
-      lambda models, sv: from_saveable(
-        models, tuple(jax.tree.map(lambda x, i=i: x[i], c) for c, i in zip(sv, pads, strict=False))
-      ),
-      out_shardings=shard,
-    )
+    to_checkpoint = jax.jit(lambda models, st: tuple(sv.runs(n) for sv, n in zip(to_saveable(models, st), sizes,
+                                                                                  strict=False)),
+                            out_shardings=real)
+    from_checkpoint = jax.jit(lambda models, sv: from_saveable(
+        models, tuple(jax.tree.map(lambda x, i=i: x[i], c) for c, i in zip(sv, pads, strict=False))),
+        out_shardings=shard)
   m = plan.exp.metrics
   models = tuple(w.model for w in worlds)
-  return Engine(
-    plan=plan,
-    sim=sim,
-    mesh=mesh,
-    worlds=worlds,
-    flats=flats,
-    params=params,
-    seeds=seeds,
-    init=lambda: init(models, params),
-    programs=programs,
-    to_saveable=lambda st: to_saveable(models, st),
-    from_saveable=lambda sv: from_saveable(models, tuple(sv)),
-    to_checkpoint=lambda st: to_checkpoint(models, st),
-    from_checkpoint=lambda sv: from_checkpoint(models, tuple(sv)),
-    finals=lambda saved: [
-      finals_mod.of_cohort(sv.record, [r.seed for r in c.runs], m.record_bins, m.null_shifts)
-      for c, sv in zip(plan.cohorts, saved, strict=False)
-    ],
-  )
+  return Engine(plan=plan, sim=sim, mesh=mesh, worlds=worlds, flats=flats, params=params, seeds=seeds,
+                init=lambda: init(models, params),
+                programs=programs,
+                to_saveable=lambda st: to_saveable(models, st),
+                from_saveable=lambda sv: from_saveable(models, tuple(sv)),
+                to_checkpoint=lambda st: to_checkpoint(models, st),
+                from_checkpoint=lambda sv: from_checkpoint(models, tuple(sv)),
+                finals=lambda saved: [finals_mod.of_cohort(sv.record, [r.seed for r in c.runs], m.record_bins,
+                                                           m.null_shifts)
+                                      for c, sv in zip(plan.cohorts, saved, strict=False)])
 
 
 def _cohorts(plan: Plan, groups) -> list[int]:

@@ -50,23 +50,13 @@ def write(out: pathlib.Path, exp: cfg.Experiment, cohorts, saved: list, finals: 
     for x in (plug, mm, null, mm_null):
       x[failed] = np.nan
     arrays = dict(
-      run_index=np.array([r.index for r in c.runs]),
-      seed=np.array([r.seed for r in c.runs]),
-      log_step=np.arange(1, arr.pi_log.shape[1] + 1) * exp.metrics.log_every,
-      intrinsic_pi=arr.pi_log,
-      pi_at_stationary=arr.j_log,
-      coverage_entropy=arr.cov_log,
-      windowed_coverage=arr.win_log,
-      traj_head=arr.traj_head,
-      traj_tail=arr.traj_tail,
-      recorded_pi=plug,
-      recorded_pi_mm=mm,
-      recorded_pi_null=null,
-      recorded_pi_mm_null=mm_null,
-      coverage_counts=arr.cov_counts,
-      failed_at=arr.failed_at,
-      **{f.name: getattr(arr.learner, f.name) for f in dataclasses.fields(arr.learner)},
-    )
+        run_index=np.array([r.index for r in c.runs]), seed=np.array([r.seed for r in c.runs]),
+        log_step=np.arange(1, arr.pi_log.shape[1] + 1) * exp.metrics.log_every,
+        intrinsic_pi=arr.pi_log, pi_at_stationary=arr.j_log, coverage_entropy=arr.cov_log,
+        windowed_coverage=arr.win_log, traj_head=arr.traj_head, traj_tail=arr.traj_tail, recorded_pi=plug,
+        recorded_pi_mm=mm, recorded_pi_null=null, recorded_pi_mm_null=mm_null,
+        coverage_counts=arr.cov_counts, failed_at=arr.failed_at,
+        **{f.name: getattr(arr.learner, f.name) for f in dataclasses.fields(arr.learner)})
     if ys is not None:
       arrays.update(sensors=ys.sensors, actions=ys.actions, positions=ys.positions)
     if writer:
