@@ -134,7 +134,9 @@ def _results_commands(sub, fmt) -> None:
   opt.add_argument("--out", type=pathlib.Path, default=None,
                    help="where optimum.csv and the figures go (default: DIR/optimum)")
   opt.add_argument("--starts", type=int, default=64, help="random starts per controller")
-  opt.add_argument("--eta", type=float, default=4.0, help="the natural-gradient (replicator) step")
+  opt.add_argument("--eta", type=float, default=4.0,
+                   help="the largest natural-gradient (replicator) step: each start's own is adaptive, halved "
+                        "where it would lower J")
   opt.add_argument("--max-steps", type=int, default=100_000,
                    help="natural-gradient steps at most per start (a safety cap: converged_share says how many "
                         "converged)")

@@ -8,10 +8,11 @@ ascended until it converges, tracked per start: its natural-gradient residual
 max |alpha (F - <alpha, F>)| (the replicator's own direction, which vanishes at a maximum on the
 simplex's boundary as inside it, where the tangent gradient does not) falls below ``tol``; a
 converged start is held there while the others go on. ``max_steps`` is a safety cap only; the
-share of starts that converged before it is reported. The step is ``eta`` = 4 (the rule's
-replicator form, clamped to the floored simplex): on one of results/paper's 3-3 controllers it
-converged every start of both full-family ascents within 1.8·10⁴ steps, where eta = 1 converged
-25 % and 56 % of them in 2·10⁴, at the same best J (16 starts; benchmarks/NOTES.md).
+share of starts that converged before it is reported. Each start's step is adaptive, at most
+``eta`` = 4 (the rule's replicator form, clamped to the floored simplex): a step that would lower
+J is refused and halved, an accepted one grows by a quarter. A fixed step overshoots where a
+model chain is nearly reducible and J is steep: on results/paper's one-robot models some starts
+cycled, J rising and falling by a bit, until the cap (`tests/test_optimum.py` has such a model).
 
   j_learned             J of the learned policy on its own model
   j_best                the best J found (over the K starts and an ascent from the learned policy)
@@ -56,6 +57,8 @@ from pimax import results
 
 LOW_VISITS = 1000
 CLUSTER_TV = 0.01  # endpoints closer than this (weighted total variation) are one maximum
+J_SLACK = 1e-6  # bits: a step may lower J by float32 rounding (about 8 ulps at 1 bit), no more
+GROW = 1.25  # an accepted step's growth, up to --eta
 COLUMNS = ("cohort", "label", "control", "bins", "run", "seed", "controller", "family", "starts", "steps", "j_learned",
            "j_best", "ratio_q10", "ratio_q50", "ratio_q90", "share_within_1pct", "converged_share", "distinct_maxima",
            "low_visit_mass")
@@ -137,40 +140,52 @@ def residual(alpha, f, floor):
   return jnp.max(jnp.where(at_bound, 0.0, jnp.abs(alpha * gap)))
 
 
-def _ascent(family, params, tol: float, check_every: int, max_steps: int, floor: float):
+def _ascent(family, params, tol: float, check_every: int, max_steps: int, floor: float, eta: float):
   """Ascends each of the batch ``params`` until its residual < tol (tested every check_every
-  steps; a converged start is held), or max_steps. Returns (endpoints, their J, steps taken per
-  start, converged per start)."""
+  steps; a converged start is held), or max_steps. Each start's step is its own and adaptive: a
+  step that lowers J by more than `J_SLACK` is refused and the start's step halved, an accepted
+  one grows it by `GROW` up to ``eta``, so J never falls (a fixed step overshoots where the
+  model chain is nearly reducible and J is steep, and some starts cycled there for ever).
+  Returns (endpoints, their J, steps taken per start, converged per start)."""
   import jax
   import jax.numpy as jnp
   j_of, grad_of, step = family
   res = lambda ps: jax.vmap(residual, in_axes=(0, 0, None))(ps, jax.vmap(grad_of)(ps), floor)
 
+  def one(x, j, e):
+    cand = step(x, e)
+    jc = j_of(cand)
+    ok = jc >= j - J_SLACK
+    return jnp.where(ok, cand, x), jnp.where(ok, jc, j), jnp.where(ok, jnp.minimum(e * GROW, eta), e / 2)
+
   def cond(c):
-    _, done, _, k = c
+    _, _, _, done, _, k = c
     return jnp.any(~done) & (k < max_steps)
 
   def body(c):
-    ps, done, taken, k = c
-    moved = jax.lax.fori_loop(0, check_every, lambda _, q: jax.vmap(step)(q), ps)
-    keep = done.reshape(done.shape + (1,) * (ps.ndim - 1))
-    ps = jnp.where(keep, ps, moved)
+    ps, js, es, done, taken, k = c
+    moved, mj, me = jax.lax.fori_loop(0, check_every, lambda _, q: jax.vmap(one)(*q), (ps, js, es))
+    keep = lambda new, old: jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), old, new)
+    ps, js, es = keep(moved, ps), keep(mj, js), keep(me, es)
     taken = jnp.where(done, taken, k + check_every)
-    return ps, done | (res(ps) < tol), taken, k + check_every
+    return ps, js, es, done | (res(ps) < tol), taken, k + check_every
 
   done0 = res(params) < tol
-  ps, done, taken, _ = jax.lax.while_loop(cond, body, (params, done0, jnp.zeros(done0.shape, jnp.int32), 0))
-  return ps, jax.vmap(j_of)(ps), taken, done
+  j0 = jax.vmap(j_of)(params)
+  e0 = jnp.full(done0.shape, eta, params.dtype)
+  zero = jnp.zeros(done0.shape, jnp.int32)
+  ps, js, _, done, taken, _ = jax.lax.while_loop(cond, body, (params, j0, e0, done0, zero, 0))
+  return ps, js, taken, done
 
 
-def _full_family(delta, eta, floor):
-  """(J of a policy (S, A) on one model, its gradient F = dJ/dalpha, one natural-gradient step)."""
+def _full_family(delta, floor):
+  """(J of a policy (S, A) on one model, its gradient F = dJ/dalpha, one natural-gradient step of a given size)."""
   from pimax import rule
   grad = lambda a: rule.exact_gradient(delta, a)
-  return (lambda a: rule.j_of(delta, a)), grad, (lambda a: rule.replicator(a, grad(a), eta, floor))
+  return (lambda a: rule.j_of(delta, a)), grad, (lambda a, eta: rule.replicator(a, grad(a), eta, floor))
 
 
-def _split_family(delta, eta, floor):
+def _split_family(delta, floor):
   """The same for a factor pair (2, b, b): alpha = combined_policy(alpha_l, alpha_r), each
   factor stepped by its own gradient."""
   import jax
@@ -178,7 +193,7 @@ def _split_family(delta, eta, floor):
   from pimax import maps, rule
   jf = lambda lr: rule.j_of(delta, maps.combined_policy(lr[0], lr[1]))
   grad = jax.grad(jf)
-  return jf, grad, (lambda lr: jax.vmap(rule.replicator, in_axes=(0, 0, None, None))(lr, grad(lr), eta, floor))
+  return jf, grad, (lambda lr, eta: jax.vmap(rule.replicator, in_axes=(0, 0, None, None))(lr, grad(lr), eta, floor))
 
 
 def policy_distance(a: np.ndarray, b: np.ndarray, pi_a: np.ndarray, pi_b: np.ndarray) -> float:
@@ -228,7 +243,7 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_step
 
   # Every run's controller c of a cohort ascends at once (vmap over their models): on a CPU
   # one ascent's small operations cost more in dispatch than in arithmetic.
-  many = lambda fam: jax.jit(jax.vmap(lambda d, x: _ascent(fam(d, eta, floor), x, tol, check_every, max_steps, floor)))
+  many = lambda fam: jax.jit(jax.vmap(lambda d, x: _ascent(fam(d, floor), x, tol, check_every, max_steps, floor, eta)))
   full, split = many(_full_family), many(_split_family)
   j_one = jax.jit(rule.j_of)
   product = jax.jit(jax.vmap(jax.vmap(lambda lr: maps.combined_policy(lr[0], lr[1]))))

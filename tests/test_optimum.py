@@ -58,8 +58,8 @@ def _ends(delta, starts: int, seed: int = 0):
   from pimax import rule
   n_s, n_a = delta.shape[:2]
   a0 = jnp.asarray(optimum._dirichlet(np.random.default_rng(seed), (starts, n_s, n_a)))
-  ends, j, _, ok = jax.jit(lambda a: optimum._ascent(optimum._full_family(jnp.asarray(delta), 1.0, 1e-6), a, 1e-5, 50,
-                                                      20_000, 1e-6))(a0)
+  ends, j, _, ok = jax.jit(lambda a: optimum._ascent(optimum._full_family(jnp.asarray(delta), 1e-6), a, 1e-5, 50,
+                                                      20_000, 1e-6, 1.0))(a0)
   pis = jax.vmap(lambda a: rule.stationary(rule.transition(a, jnp.asarray(delta))))(ends)
   return np.asarray(ends), np.asarray(j), np.asarray(pis), np.asarray(ok)
 
@@ -77,6 +77,29 @@ def test_maxima_are_counted_as_clusters_of_converged_endpoints(n, maxima):
   perms = {tuple(e.argmax(-1)) for e in ends[top]}
   assert len(perms) == maxima and all(len(set(p)) == n for p in perms)  # each a permutation
   assert optimum.count_maxima(ends, pis, np.zeros(len(ends), bool)) == 0  # unconverged ones count for none
+
+
+def test_the_adaptive_step_never_lowers_j_where_a_fixed_one_does():
+  """A nearly deterministic 4-state model (each command sends each state to one next state):
+  from one of 32 starts the fixed step eta = 4 ends 2 000 steps lower than it began (it
+  overshoots where J is steep); the ascent's refused-and-halved steps never lower J."""
+  import jax
+  import jax.numpy as jnp
+
+  from pimax import rule
+  rng = np.random.default_rng(1)
+  for _ in range(2):  # the second draw of this generator is such a model
+    nxt = rng.integers(0, 4, size=(4, 4))
+  delta = np.full((4, 4, 4), 1e-3)
+  delta[np.arange(4)[:, None], np.arange(4)[None], nxt] += 1
+  d = jnp.asarray((delta / delta.sum(-1, keepdims=True)).astype(np.float32))
+  x0 = jnp.asarray(optimum._dirichlet(np.random.default_rng(0), (32, 4, 4)))
+  j0 = np.asarray(jax.vmap(lambda a: rule.j_of(d, a))(x0))
+  j_of, _, step = optimum._full_family(d, 1e-6)
+  fixed = jax.jit(lambda x: jax.lax.fori_loop(0, 2000, lambda _, q: jax.vmap(lambda a: step(a, 4.0))(q), x))(x0)
+  assert np.sum(np.asarray(jax.vmap(j_of)(fixed)) < j0 - 1e-3) >= 1
+  _, j, _, _ = jax.jit(lambda a: optimum._ascent(optimum._full_family(d, 1e-6), a, 1e-5, 50, 2000, 1e-6, 4.0))(x0)
+  assert np.all(np.asarray(j) >= j0 - optimum.J_SLACK)
 
 
 def test_the_distance_weighs_states_by_how_often_the_chains_visit_them():
