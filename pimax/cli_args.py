@@ -35,6 +35,7 @@ def build() -> argparse.ArgumentParser:
                       "results do not depend on it")
   _engine_commands(sub, fmt, sets, quiet, threads)
   _results_commands(sub, fmt)
+  _derived_commands(sub, fmt)
   return parser
 
 
@@ -69,7 +70,7 @@ def _engine_commands(sub, fmt, sets: dict, quiet: dict, threads: dict) -> None:
 
 
 def _results_commands(sub, fmt) -> None:
-  """report, animate, slim, migrate, tabular: the commands that read (or make small) results."""
+  """report, animate, slim, migrate: the commands that read (or make small) results."""
   rep = sub.add_parser("report", help="figures, a table and the tested findings of DIR", formatter_class=fmt)
   rep.add_argument("dir", type=pathlib.Path, help="a finished results directory")
   rep.add_argument("--incremental", type=pathlib.Path, default=None,
@@ -116,6 +117,10 @@ def _results_commands(sub, fmt) -> None:
   mig.add_argument("dirs", type=pathlib.Path, nargs="+", metavar="DIR",
                    help="results directories (and their analysis runs)")
 
+
+
+def _derived_commands(sub, fmt) -> None:
+  """join, optimum, tabular: the commands that make new results from finished ones (or none)."""
   join = sub.add_parser("join", help="one results directory from parts that ran apart by seeds (and its report)",
                         formatter_class=fmt,
                         description="Join results directories that differ only in their seeds (a sweep split over "

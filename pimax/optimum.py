@@ -231,6 +231,41 @@ def _summary(j_ends: np.ndarray, best: float, converged: np.ndarray, maxima: int
               converged_share=float(np.mean(converged)), distinct_maxima=maxima)
 
 
+def _controller_rows(m: Models, c: int, j: int, starts: int, delta, j_learned: float, a: dict, pis) -> list[dict]:
+  """Run j's controller c: its rows (the full family, and for a combined controller the split
+  subfamily and the full family from the same product starts) from its ascents ``a``."""
+  from pimax import rule
+  spec = m.cohort
+  base = dict(cohort=spec.index, label=spec.label, control=spec.control, bins=spec.bins, run=int(m.runs[j]),
+              seed=int(m.seeds[j]), controller=c, starts=starts, j_learned=j_learned)
+  low = np.asarray(m.n_sa[j, c]) < LOW_VISITS
+
+  def low_mass(alpha):
+    pi = np.asarray(rule.stationary(rule.transition(alpha, delta)))
+    return float((pi[:, None] * np.asarray(alpha))[low].sum())
+
+  def maxima(alphas, converged):
+    return count_maxima(np.asarray(alphas), np.asarray(pis(alphas, delta)), np.asarray(converged))
+  j_end = np.asarray(a["j_ends"], np.float64)
+  all_j = np.concatenate([j_end, np.asarray(a["j_from_learned"], np.float64)])
+  best_i = int(np.argmax(all_j))
+  best_alpha = a["ends"][best_i] if best_i < starts else a["from_learned"][0]
+  best = float(all_j[best_i])
+  rows = [dict(base, family="full", steps=int(np.max(a["k"])), j_best=best,
+               **_summary(j_end, best, np.asarray(a["ok"]), maxima(a["ends"], a["ok"])),
+               low_visit_mass=low_mass(best_alpha), ratios=j_end / best)]
+  if spec.control == "combined":
+    js_split, js_pf = np.asarray(a["j_split"], np.float64), np.asarray(a["j_pf"], np.float64)
+    best_pair = max(best, float(js_split.max()), float(js_pf.max()))
+    for fam, js, kk, alphas, oks in (("split-subfamily", js_split, a["ks"], a["lr"], a["ok_s"]),
+                                     ("full-from-product", js_pf, a["kf"], a["pf"], a["ok_f"])):
+      i = int(np.argmax(js))
+      rows.append(dict(base, family=fam, steps=int(np.max(kk)), j_best=best_pair,
+                       **_summary(js, best_pair, np.asarray(oks), maxima(alphas, oks)),
+                       low_visit_mass=low_mass(alphas[i]), ratios=js / best_pair))
+  return rows
+
+
 def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_steps: int = 100_000, check_every: int = 50,
              eta: float = 4.0, floor: float = 1e-6, seed: int = 0, quiet: bool = False) -> list[dict]:
   """The rows of optimum.csv (module docstring), one per controller and family; each also holds
@@ -265,35 +300,12 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_step
       lr, j_split, ks, ok_s = split(deltas, lr0)
       pf, j_pf, kf, ok_f = full(deltas, product(lr0))
       split_alphas = product(lr)
+    fam = dict(ends=ends, j_ends=j_ends, k=k, ok=ok, from_learned=from_learned, j_from_learned=j_from_learned)
+    if spec.control == "combined":
+      fam.update(lr=split_alphas, j_split=j_split, ks=ks, ok_s=ok_s, pf=pf, j_pf=j_pf, kf=kf, ok_f=ok_f)
     for j in range(len(m.runs)):
-      delta = deltas[j]
-      base = dict(cohort=spec.index, label=spec.label, control=spec.control, bins=spec.bins, run=int(m.runs[j]),
-                  seed=int(m.seeds[j]), controller=c, starts=starts, j_learned=float(j_one(delta, learned[j])))
-      low = np.asarray(m.n_sa[j, c]) < LOW_VISITS
-
-      def low_mass(alpha, delta=delta, low=low):
-        pi = np.asarray(rule.stationary(rule.transition(alpha, delta)))
-        return float((pi[:, None] * np.asarray(alpha))[low].sum())
-
-      def maxima(alphas, converged, delta=delta):
-        return count_maxima(np.asarray(alphas), np.asarray(pis(alphas, delta)), np.asarray(converged))
-      j_end = np.asarray(j_ends[j], np.float64)
-      all_j = np.concatenate([j_end, np.asarray(j_from_learned[j], np.float64)])
-      best_i = int(np.argmax(all_j))
-      best_alpha = ends[j, best_i] if best_i < starts else from_learned[j, 0]
-      best = float(all_j[best_i])
-      rows.append(dict(base, family="full", steps=int(np.max(k[j])), j_best=best,
-                       **_summary(j_end, best, np.asarray(ok[j]), maxima(ends[j], ok[j])),
-                       low_visit_mass=low_mass(best_alpha), ratios=j_end / best))
-      if spec.control == "combined":
-        js_split, js_pf = np.asarray(j_split[j], np.float64), np.asarray(j_pf[j], np.float64)
-        best_pair = max(best, float(js_split.max()), float(js_pf.max()))
-        for fam, js, kk, alphas, oks in (("split-subfamily", js_split, ks[j], split_alphas[j], ok_s[j]),
-                                         ("full-from-product", js_pf, kf[j], pf[j], ok_f[j])):
-          i = int(np.argmax(js))
-          rows.append(dict(base, family=fam, steps=int(np.max(kk)), j_best=best_pair,
-                           **_summary(js, best_pair, np.asarray(oks), maxima(alphas, oks)),
-                           low_visit_mass=low_mass(alphas[i]), ratios=js / best_pair))
+      rows += _controller_rows(m, c, j, starts, deltas[j], float(j_one(deltas[j], learned[j])),
+                               {key: v[j] for key, v in fam.items()}, pis)
       bar.update(1)
   bar.close()
   rows.sort(key=lambda r: (r["cohort"], r["run"], r["controller"]))  # stable: each controller's families in order
