@@ -8,11 +8,8 @@ ascended until it converges, tracked per start: its natural-gradient residual
 max |alpha (F - <alpha, F>)| (the replicator's own direction, which vanishes at a maximum on the
 simplex's boundary as inside it, where the tangent gradient does not) falls below ``tol``; a
 converged start is held there while the others go on. ``max_steps`` is a safety cap only; the
-share of starts that converged before it is reported. Each start's step is adaptive, at most
-``eta`` = 4 (the rule's replicator form, clamped to the floored simplex): a step that would lower
-J is refused and halved, an accepted one grows by a quarter. A fixed step overshoots where a
-model chain is nearly reducible and J is steep: on results/paper's one-robot models some starts
-cycled, J rising and falling by a bit, until the cap (`tests/test_optimum.py` has such a model).
+share of starts that converged before it is reported. Each start's step is adaptive (`_ascent`),
+at most ``eta`` = 4: a fixed step overshoots where J is steep, and some starts cycled.
 
   j_learned             J of the learned policy on its own model
   j_best                the best J found (over the K starts and an ascent from the learned policy)
@@ -347,6 +344,6 @@ def run(paths: list[pathlib.Path], out: pathlib.Path | None = None, like: pathli
       wall_s=round(time.perf_counter() - t0, 1), jax=jax.__version__, device=device,
       command=command,
       machine=machine.describe(device)), indent=2))
-  from pimax.report import figures
-  figures.optimum(out, rows)
+  from pimax.report import figures_beyond
+  figures_beyond.optimum(out, rows)
   return out

@@ -208,8 +208,8 @@ def test_an_upscaled_branch_is_reported_against_scratch(toy, tmp_path):
   base = ['control=["split"]', "bins=[6]", "steps=200", "checkpoint_every=200"]
   api.run(config.load(path, base + [f'init.parent="{parent}"', 'name="up"']), up, quiet=True)
   api.run(config.load(path, base + ["steps=600", "checkpoint_every=600", 'name="scratch"']), scratch, quiet=True)
-  from pimax.report import report
-  found = report.upscaling(results.load(up), results.load(scratch))
+  from pimax.report import claims
+  found = claims.upscaling(results.load(up), results.load(scratch))
   assert [f["finding"] for f in found] == [
       "U: 1-2/b6 upscaled from 3 bins vs from scratch: final intrinsic PI",
       "U: 1-2/b6 upscaled from 3 bins vs from scratch: recorded PI (MM)",

@@ -12,7 +12,7 @@ import pytest
 from pimax import config, results
 from pimax.engine import api
 from pimax.engine.finals import Finals
-from pimax.report import against, animate, figures, report, stats
+from pimax.report import against, animate, claims, figures, report, stats
 from pimax.rule import LearnerState
 from tests.helpers import TOY, npz
 
@@ -86,7 +86,7 @@ def _held(found):
 
 
 def test_findings_hold_where_the_made_up_data_say_so(tmp_path):
-  held = _held(report.findings(_synthetic(tmp_path / "a")))
+  held = _held(claims.findings(_synthetic(tmp_path / "a")))
   assert held == {
       "1: the rule raises the intrinsic PI in every configuration": True,
       "2: the single robot with split control (1-2) gets close to its bound log2 4": True,
@@ -97,7 +97,7 @@ def test_findings_hold_where_the_made_up_data_say_so(tmp_path):
 
 
 def test_findings_do_not_hold_where_the_made_up_data_say_not(tmp_path):
-  found = report.findings(_synthetic(tmp_path / "b", rise=False, single_pi=1.2, split_cov=2.0, combined_cov=3.0))
+  found = claims.findings(_synthetic(tmp_path / "b", rise=False, single_pi=1.2, split_cov=2.0, combined_cov=3.0))
   held = _held(found)
   assert not any(held.values()), held
   two = next(f for f in found if f["finding"].startswith("2:"))
@@ -107,13 +107,13 @@ def test_findings_do_not_hold_where_the_made_up_data_say_not(tmp_path):
 
 def test_a_physics_sweep_is_reported_per_point_and_an_analysis_run_for_exploration_only(tmp_path):
   res = _synthetic(tmp_path / "c", torque=[0.002, 0.004])
-  found = report.findings(res)
+  found = claims.findings(res)
   one = {f["finding"]: f["held"] for f in found if f["finding"].startswith("1:")}
   assert one == {"1: the rule raises the intrinsic PI in every configuration (torque_limit=0.002)": True,
                  "1: the rule raises the intrinsic PI in every configuration (torque_limit=0.004)": False}
   labels = [line.split("|")[1].strip() for line in report.table(res).splitlines()[2:]]
   assert labels[:2] == ["1-2, torque_limit=0.002", "1-2, torque_limit=0.004"] and len(labels) == 8
-  frozen = report.findings(_synthetic(tmp_path / "d", frozen=True))
+  frozen = claims.findings(_synthetic(tmp_path / "d", frozen=True))
   assert {f["finding"][:2] for f in frozen} == {"3:"}
 
 
@@ -121,25 +121,25 @@ def test_a_comparison_repeated_over_a_sweeps_points_is_corrected_by_holm(tmp_pat
   """One family per comparison over the points: its Holm p, and a reading that says whether the
   correction keeps it and, where the test fails, "not shown" with the seed count."""
   res = _synthetic(tmp_path / "h", torque=[0.002, 0.004, 0.008])
-  found = report.findings(res)
+  found = claims.findings(res)
   three = [f for f in found if f["finding"].startswith("3: 1-2 explores more than 1-1")]
   assert len(three) == 3 and {f["family_size"] for f in three} == {3}
   np.testing.assert_allclose([f["p_holm"] for f in three], stats.holm([f["p_value"] for f in three]))
   one = [f for f in found if f["finding"].startswith("1:")]
   assert [f["held"] for f in one] == [True, False, False]
-  assert [report.verdict(f, 8) for f in one][1:] == ["not shown (8 seeds)"] * 2
+  assert [claims.verdict(f, 8) for f in one][1:] == ["not shown (8 seeds)"] * 2
   f = dict(three[0], held=True, held_holm=False)
-  assert report.verdict(f, 8) == "held alone, not under Holm over 3"
-  assert report.verdict(dict(f, held_holm=True), 8) == "**held**, also under Holm over 3"
+  assert claims.verdict(f, 8) == "held alone, not under Holm over 3"
+  assert claims.verdict(dict(f, held_holm=True), 8) == "**held**, also under Holm over 3"
   from pimax import cli
   assert cli.main(["report", str(res.dir)]) == 0
   md = (res.dir / "report.md").read_text()
   assert "| finding | test | reading | result | p | Holm p (of) |" in md and "not shown (8 seeds)" in md
-  assert f"| {report._fmt_p(three[0]['p_holm'])} (3) |" in md
+  assert f"| {claims.fmt_p(three[0]['p_holm'])} (3) |" in md
 
 
 def test_findings_come_in_the_order_of_the_swept_values(tmp_path):
-  found = report.findings(_synthetic(tmp_path / "o", robots=[1], control=["split"], bins=[12, 3, 30],
+  found = claims.findings(_synthetic(tmp_path / "o", robots=[1], control=["split"], bins=[12, 3, 30],
                                      torque=[0.002, 1e-05]))
   order = [f["finding"].split(" (bins ")[1] for f in found if f["finding"].startswith("1:")]
   assert order == ["3) (torque_limit=1e-05)", "3) (torque_limit=0.002)", "12) (torque_limit=1e-05)",
@@ -152,12 +152,12 @@ def test_directories_that_ran_parts_of_a_sweep_apart_are_reported_as_one(tmp_pat
                       estimator="float32-sorted")
   chains = _synthetic(tmp_path / "chains", robots=[3], control=["split"], split_cov=3.0, torque=torque)
   vs = "3: 3-6 explores more than 1-2 (windowed coverage entropy)"
-  assert not any(f["finding"].startswith(vs) for f in report.findings(chains))  # no 1-2 to compare with
+  assert not any(f["finding"].startswith(vs) for f in claims.findings(chains))  # no 1-2 to compare with
   joined = results.join(chains, single)
   assert [c.label for c in joined.cohorts] == ["1-2", "3-6"] and joined.robots == (1, 3)
   assert joined.exp == chains.exp and joined.parts == (chains, single)
   assert len(joined.rows) == 32 and joined.dir == chains.dir
-  held = _held(report.findings(joined))
+  held = _held(claims.findings(joined))
   assert held[f"{vs} (torque_limit=0.002)"] and held[f"{vs} (torque_limit=0.004)"]
   assert held["2: the single robot with split control (1-2) gets close to its bound log2 4 (torque_limit=0.002)"]
   from pimax import cli
@@ -201,7 +201,7 @@ def test_rows_are_read_only_and_the_lag_column_is_new_rows(tmp_path):
 def test_figures_plot_the_data_they_are_given(tmp_path, monkeypatch):
   res = _synthetic(tmp_path / "e")
   drawn = []
-  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  monkeypatch.setattr(figures, "save", lambda fig, path: drawn.append(fig))
   pi = [c.arrays()["intrinsic_pi"] for c in res.cohorts]
   figures.intrinsic_pi(tmp_path / "x.png", [c.spec for c in res.cohorts], pi, 100, 0.1, 400)
   ax = drawn[-1].axes[0]
@@ -225,7 +225,7 @@ def test_figures_plot_the_data_they_are_given(tmp_path, monkeypatch):
 
 def test_the_seeds_figures_draw_the_runs_and_the_ci_of_their_mean(tmp_path, monkeypatch):
   drawn = []
-  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  monkeypatch.setattr(figures, "save", lambda fig, path: drawn.append(fig))
   pi = np.random.default_rng(9).normal(1.9, 0.05, 64)
   rows = [dict(intrinsic_pi_final=float(v)) for v in pi] + [dict(intrinsic_pi_final="")]  # a failed run: no value
   figures.seeds(tmp_path / "h.png", tmp_path / "c.png", rows)
@@ -245,7 +245,7 @@ def test_the_seeds_figures_draw_the_runs_and_the_ci_of_their_mean(tmp_path, monk
 
 def test_the_coverage_time_axes_are_labelled_in_plain_minutes(tmp_path, monkeypatch):
   drawn = []
-  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  monkeypatch.setattr(figures, "save", lambda fig, path: drawn.append(fig))
   res = _synthetic(tmp_path / "c")
   figures.coverage(tmp_path / "a.png", tmp_path / "b.png", res)
   for fig in drawn:
@@ -414,7 +414,7 @@ def test_a_sweep_over_counts_is_labelled_at_the_swept_values(tmp_path, monkeypat
   """The bins sweep's axis is logarithmic: its ticks are the bin counts as given (3, 4, ..., 30),
   not matplotlib's 3×10^0 and unlabelled minor ticks; the chain length's (linear) are whole robots."""
   drawn = []
-  monkeypatch.setattr(figures, "_save", lambda fig, path: drawn.append(fig))
+  monkeypatch.setattr(figures, "save", lambda fig, path: drawn.append(fig))
   rows = [dict(robots=1, control="split", bins=b, seed=s, intrinsic_pi_final=1.0 + 0.01 * s,
                windowed_coverage_mean=2.0) for b in (3, 4, 8, 30) for s in range(3)]
   figures.sweep(tmp_path / "s.png", rows, "bins", "bins", True)

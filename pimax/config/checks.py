@@ -87,6 +87,32 @@ def _number(key, v, minimum=None, below=None, integer=False):
     raise ConfigError(f"{key}={_r(v)}: must be < {below}")
 
 
+def _validate_seeds(exp: Experiment) -> None:
+  if isinstance(exp.seeds, bool) or not isinstance(exp.seeds, (int, tuple)):
+    raise ConfigError(f"seeds={_r(exp.seeds)}: must be an int n (seeds 0..n-1) or a list of ints")
+  if isinstance(exp.seeds, int):
+    _positive_int("seeds", exp.seeds)
+  else:
+    if not exp.seeds:
+      raise ConfigError("seeds=[]: must be a non-empty list")
+    for s in exp.seeds:
+      _positive_int("seeds", s, 0)
+    if len(set(exp.seeds)) != len(exp.seeds):
+      raise ConfigError(f"seeds={_r(exp.seeds)}: has repeated entries")
+
+
+def _validate_simulator(exp: Experiment) -> None:
+  if exp.simulator not in SIMULATORS:
+    raise ConfigError(f"simulator={_r(exp.simulator)}: allowed are {', '.join(map(repr, SIMULATORS))}")
+  if exp.impl not in IMPLS:
+    raise ConfigError(f"impl={_r(exp.impl)}: allowed are {', '.join(map(repr, IMPLS))}")
+  if exp.simulator == "mujoco" and exp.impl != "auto":
+    raise ConfigError(f"impl={_r(exp.impl)} with simulator='mujoco': impl picks MJX's implementation; allowed with "
+                      f"the mujoco simulator is only impl='auto' (or set simulator='mjx')")
+  if exp.fuse not in FUSE:
+    raise ConfigError(f"fuse={_r(exp.fuse)}: allowed are {', '.join(map(repr, FUSE))}")
+
+
 def validate(exp: Experiment) -> None:
   for key in ("robots", "control", "bins"):
     value = getattr(exp, key)
@@ -108,17 +134,7 @@ def validate(exp: Experiment) -> None:
   if "combined" in exp.control and max(exp.bins) > 8:
     raise ConfigError(f"bins={max(exp.bins)} with control='combined': allowed are bins <= 8 "
                       f"(a combined controller's delta has bins^6 entries)")
-  if isinstance(exp.seeds, bool) or not isinstance(exp.seeds, (int, tuple)):
-    raise ConfigError(f"seeds={_r(exp.seeds)}: must be an int n (seeds 0..n-1) or a list of ints")
-  if isinstance(exp.seeds, int):
-    _positive_int("seeds", exp.seeds)
-  else:
-    if not exp.seeds:
-      raise ConfigError("seeds=[]: must be a non-empty list")
-    for s in exp.seeds:
-      _positive_int("seeds", s, 0)
-    if len(set(exp.seeds)) != len(exp.seeds):
-      raise ConfigError(f"seeds={_r(exp.seeds)}: has repeated entries")
+  _validate_seeds(exp)
   _positive_int("steps", exp.steps)
   _positive_int("chunk", exp.chunk)
   _positive_int("checkpoint_every", exp.checkpoint_every)
@@ -131,15 +147,7 @@ def validate(exp: Experiment) -> None:
   if exp.checkpoint_every % exp.chunk:
     raise ConfigError(f"checkpoint_every={exp.checkpoint_every}: must be a multiple of chunk={exp.chunk}")
   _validate_metrics(exp)
-  if exp.simulator not in SIMULATORS:
-    raise ConfigError(f"simulator={_r(exp.simulator)}: allowed are {', '.join(map(repr, SIMULATORS))}")
-  if exp.impl not in IMPLS:
-    raise ConfigError(f"impl={_r(exp.impl)}: allowed are {', '.join(map(repr, IMPLS))}")
-  if exp.simulator == "mujoco" and exp.impl != "auto":
-    raise ConfigError(f"impl={_r(exp.impl)} with simulator='mujoco': impl picks MJX's implementation; allowed with "
-                      f"the mujoco simulator is only impl='auto' (or set simulator='mjx')")
-  if exp.fuse not in FUSE:
-    raise ConfigError(f"fuse={_r(exp.fuse)}: allowed are {', '.join(map(repr, FUSE))}")
+  _validate_simulator(exp)
   if exp.init.combine_split and exp.control != ("combined",):
     raise ConfigError(f"init.combine_split=true with control={_r(exp.control)}: allowed only with "
                       f"control=['combined'] (the seeded controllers are combined)")

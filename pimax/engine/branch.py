@@ -29,6 +29,27 @@ def _point_index(exp: cfg.Experiment, run: cfg.Run) -> int:
   return exp.physics_points().index(run.physics)
 
 
+def _match(by_key: dict, key_of, run, exp, pdir, swept: list) -> tuple:
+  """(cohort index, position, run) of ``run``'s parent run, and whether its bins are upscaled from it."""
+  if any(k not in run.values() for k in swept):
+    raise cfg.ConfigError(f"--from {pdir}: the parent swept {', '.join(swept)}; the new experiment must "
+                          f"give every run a value of each")
+  control = "split" if exp.init.combine_split else run.control
+  match = by_key.get(key_of(run, control, run.bins))
+  up = False
+  if match is None and run.bins % 2 == 0:
+    match, up = by_key.get(key_of(run, control, run.bins // 2)), True
+  if match is None:
+    raise cfg.ConfigError(
+        f"--from {pdir}: run robots={run.robots} control={run.control!r} bins={run.bins} seed={run.seed} "
+        f"{_describe(run, swept)}has no match{' among its split runs' if exp.init.combine_split else ''} "
+        f"in the parent (bins {run.bins} or, upscaled, {run.bins // 2})")
+  if up and (control != "split" or exp.init.combine_split):
+    raise cfg.ConfigError(f"--from {pdir}: bins={run.bins} from bins={run.bins // 2}: bin upscaling seeds split "
+                          f"controllers only (control={run.control!r})")
+  return (*match, up)
+
+
 def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
   """The child's initial saveable arrays (global), config.json's "parent" entry, and per
   combined-from-split cohort index its seeded policies and their intrinsic PI."""
@@ -52,23 +73,7 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
   for c in plan.cohorts:
     child = init[c.index]
     for j, run in enumerate(c.runs):
-      if any(k not in run.values() for k in swept):
-        raise cfg.ConfigError(f"--from {pdir}: the parent swept {', '.join(swept)}; the new experiment must "
-                              f"give every run a value of each")
-      control = "split" if exp.init.combine_split else run.control
-      match = by_key.get(key_of(run, control, run.bins))
-      up = False
-      if match is None and run.bins % 2 == 0:
-        match, up = by_key.get(key_of(run, control, run.bins // 2)), True
-      if match is None:
-        raise cfg.ConfigError(
-            f"--from {pdir}: run robots={run.robots} control={run.control!r} bins={run.bins} seed={run.seed} "
-            f"{_describe(run, swept)}has no match{' among its split runs' if exp.init.combine_split else ''} "
-            f"in the parent (bins {run.bins} or, upscaled, {run.bins // 2})")
-      parent_cohort, parent_j, parent_run = match
-      if up and (control != "split" or exp.init.combine_split):
-        raise cfg.ConfigError(f"--from {pdir}: bins={run.bins} from bins={run.bins // 2}: bin upscaling seeds split "
-                              f"controllers only (control={run.control!r})")
+      parent_cohort, parent_j, parent_run, up = _match(by_key, key_of, run, exp, pdir, swept)
       parent_run_saved = jax.tree.map(lambda x, j=parent_j: x[j], psaved[parent_cohort])
       learner, s = _learner_from(parent_run_saved, exp.init.combine_split, up, run.bins, combine, upscale)
       for k, v in learner.items():

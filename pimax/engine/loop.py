@@ -57,6 +57,47 @@ class _Progress:
     self.bar.close()
 
 
+class _Clock:
+  """A segment's wall clock: its timing record (``segment`` and the wall time, steps and
+  compilation so far), written to DIR/timing.json, and the time its checkpoints take, added to
+  ``segment["phases_s"]["checkpoints_s"]``."""
+
+  def __init__(self, exp, out: pathlib.Path, start: int, segment: dict | None):
+    self.exp, self.out, self.start, self.segment = exp, out, start, segment
+    self.phases = segment.setdefault("phases_s", {}) if segment is not None else {}
+    self.t_start = time.perf_counter()
+    self.t_warm: float | None = None  # the end of the first chunk
+    self.began = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+  def timing(self, now: int) -> dict:
+    wall = time.perf_counter() - self.t_start
+    first = (self.t_warm - self.t_start) if self.t_warm else None
+    warm_steps = now - self.start - self.exp.chunk
+    rate = warm_steps / (time.perf_counter() - self.t_warm) if self.t_warm and warm_steps > 0 else None
+    return dict(self.segment or {}, began=self.began, start_step=self.start, end_step=now, steps=now - self.start,
+                wall_s=wall, compile_and_first_chunk_s=first, control_steps_per_s_after_first_chunk=rate)
+
+  def saving(self, fn, *args) -> None:  # a checkpoint handed to orbax, or waited for: timed as such
+    t = time.perf_counter()
+    try:
+      fn(*args)
+    except Exception as e:  # orbax's own error (in its threads) for what is one line: a full disk, say
+      raise checkpoint.save_failed(self.out, e) from None
+    self.phases["checkpoints_s"] = self.phases.get("checkpoints_s", 0.0) + time.perf_counter() - t
+
+  def record(self, now: int) -> None:
+    if sharding.is_writer():
+      results.write_timing(self.out, self.timing(now))
+
+
+def _gather(streams: list, ys, plan) -> None:
+  """Appends this chunk's streams ``ys`` (per cohort, or None) to ``streams``, on the host."""
+  for i, y in enumerate(ys):
+    if y is not None:
+      new = sharding.host(y, plan.cohorts[i].size)
+      streams[i] = new if streams[i] is None else jax.tree.map(lambda a, b: np.concatenate([a, b], 1), streams[i], new)
+
+
 def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: int = 0, quiet: bool = False,
         segment: dict | None = None):
   """Advances every run from control step ``start`` to the experiment's end, saving a
@@ -72,64 +113,35 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   """
   exp, plan = engine.plan.exp, engine.plan
   mngr = checkpoint.manager(out, exp.keep_checkpoints, exp.keep_period)
-  n_runs = len(plan.runs)
-  bar = _Progress(exp, start, n_runs, quiet or not sharding.is_writer())
+  bar = _Progress(exp, start, len(plan.runs), quiet or not sharding.is_writer())
   streams: list = [None] * len(plan.cohorts)
-  phases = segment.setdefault("phases_s", {}) if segment is not None else {}
-  t_start, step, t_warm = time.perf_counter(), start, None
-  began = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-  finished = False
-
-  def timing(now: int) -> dict:
-    wall = time.perf_counter() - t_start
-    first = (t_warm - t_start) if t_warm else None
-    warm_steps = now - start - exp.chunk
-    rate = warm_steps / (time.perf_counter() - t_warm) if t_warm and warm_steps > 0 else None
-    return dict(segment or {}, began=began, start_step=start, end_step=now, steps=now - start, wall_s=wall,
-                compile_and_first_chunk_s=first, control_steps_per_s_after_first_chunk=rate)
-
-  def saving(fn, *args) -> None:  # a checkpoint handed to orbax, or waited for: timed as such
-    t = time.perf_counter()
-    try:
-      fn(*args)
-    except Exception as e:  # orbax's own error (in its threads) for what is one line: a full disk, say
-      raise checkpoint.save_failed(out, e) from None
-    phases["checkpoints_s"] = phases.get("checkpoints_s", 0.0) + time.perf_counter() - t
-
-  def record(now: int) -> None:
-    if sharding.is_writer():
-      results.write_timing(out, timing(now))
+  clock, step, finished = _Clock(exp, out, start, segment), start, False
   try:
     while step < exp.steps:
       t_chunk = time.perf_counter()
       state, ys = engine.advance(state)
       jax.block_until_ready([st.t for st in state.runs])
-      for i, y in enumerate(ys):
-        if y is not None:
-          new = sharding.host(y, plan.cohorts[i].size)
-          streams[i] = (
-            new if streams[i] is None else jax.tree.map(lambda a, b: np.concatenate([a, b], 1), streams[i], new)
-          )
+      _gather(streams, ys, plan)
       step += exp.chunk
-      first, now = t_warm is None, time.perf_counter()
-      t_warm = now if t_warm is None else t_warm
+      first, now = clock.t_warm is None, time.perf_counter()
+      t_warm = clock.t_warm = now if clock.t_warm is None else clock.t_warm
       signum = stopper.disarm() if step == exp.steps else stopper.requested()  # after the last, a signal is at once
       if step % exp.checkpoint_every == 0 or step == exp.steps or signum is not None:
-        saving(checkpoint.save, mngr, step, engine, state)
-        record(step)
+        clock.saving(checkpoint.save, mngr, step, engine, state)
+        clock.record(step)
       if signum is not None:
-        saving(mngr.wait_until_finished)
+        clock.saving(mngr.wait_until_finished)
         raise Interrupted(pathlib.Path(out), step, signum)
       if step < exp.steps and jax.process_count() == 1:
         stopper.arm(step, exp.chunk, None if first else now - t_chunk)  # the first includes compilation
       if first:
-        bar.warm(step, t_warm - t_start, len(plan.cohorts))
+        bar.warm(step, t_warm - clock.t_start, len(plan.cohorts))
       else:
         bar.chunk(step, t_warm)
-    saving(mngr.wait_until_finished)
+    clock.saving(mngr.wait_until_finished)
     finished = True
   except KeyboardInterrupt:
-    saving(mngr.wait_until_finished)
+    clock.saving(mngr.wait_until_finished)
     have = checkpoint.steps(out)
     raise Interrupted(pathlib.Path(out), have[-1] if have else None) from None
   finally:
@@ -140,4 +152,4 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
     except Exception as e:
       if finished:  # else the error in flight is the one to tell
         raise checkpoint.save_failed(out, e) from None
-  return state, streams, timing(step)
+  return state, streams, clock.timing(step)

@@ -130,23 +130,9 @@ class Streams:
   positions: Any  # None where `learn` returns it: the program adds the robots' positions
 
 
-def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sensors, centre, bad, carry):
-  """Everything after the physics: failure, learning, metrics. ``sensors`` (W,) are the wheel
-  sensors, ``centre`` (N, 2) each run's centre robot's planar position, ``bad`` (N,) whether
-  the run's world went bad this step.
-
-  Returns (state, `Streams` of this step without positions, which runs are failed (N,): their
-  worlds must freeze).
-  """
-  m, steps, size = exp.metrics, exp.steps, _sizes(exp)
-  actions, key, k_noise = carry
-  failed = (st.failed_at >= 0) | bad
-  if flat.noise:
-    # A run draws normal(noise key, (2r,)); drawing max_wheels is prefix-stable.
-    noise = jax.vmap(lambda k: jax.random.normal(k, (flat.max_wheels,)))(k_noise)[flat.wheel_run, flat.wheel_index]
-    sd = params.sensor_noise[flat.wheel_run]
-    noisy = jnp.clip(sensors + sd * noise, -1, 1)
-    sensors = jnp.where(sd > 0, noisy, sensors)
+def _learn_parts(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sensors, actions, failed):
+  """Each part's learners updated by this step's transition (held where the run failed or
+  learning is frozen), and its next sensor states: (learners, states), one per part."""
   wheel_bins = {}
   learner, s = [], []
   for part, lrn, s_now, a in zip(flat.parts, st.learner, st.s, actions, strict=False):
@@ -164,6 +150,27 @@ def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sens
       update = blocked(functools.partial(rule.update, gradient=exp.learning.gradient), rule_block(part.n_states))
       learner.append(update(lrn, s_now, a, s_next, eta, params.floor[r], live))
     s.append(jnp.where(live, s_next, s_now))
+  return learner, s
+
+
+def learn(flat: Flat, exp: cfg.Experiment, params: RunParams, st: RunState, sensors, centre, bad, carry):
+  """Everything after the physics: failure, learning, metrics. ``sensors`` (W,) are the wheel
+  sensors, ``centre`` (N, 2) each run's centre robot's planar position, ``bad`` (N,) whether
+  the run's world went bad this step.
+
+  Returns (state, `Streams` of this step without positions, which runs are failed (N,): their
+  worlds must freeze).
+  """
+  m, steps, size = exp.metrics, exp.steps, _sizes(exp)
+  actions, key, k_noise = carry
+  failed = (st.failed_at >= 0) | bad
+  if flat.noise:
+    # A run draws normal(noise key, (2r,)); drawing max_wheels is prefix-stable.
+    noise = jax.vmap(lambda k: jax.random.normal(k, (flat.max_wheels,)))(k_noise)[flat.wheel_run, flat.wheel_index]
+    sd = params.sensor_noise[flat.wheel_run]
+    noisy = jnp.clip(sensors + sd * noise, -1, 1)
+    sensors = jnp.where(sd > 0, noisy, sensors)
+  learner, s = _learn_parts(flat, exp, params, st, sensors, actions, failed)
   t = st.t
   live_run = jnp.where(failed, 0, 1).astype(jnp.int32)
   cell = jax.vmap(lambda p: metrics.coverage_cell(p, _arena_side(exp), m.coverage_grid))(centre)

@@ -20,12 +20,8 @@ from pimax.report import figures
 GIF_DPI = 56  # with the default 40 frames, results/paper's six panels come to under 1 MB
 
 
-def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 30.0, fps: int = 6,
-            frames: int = 40, view: float = 1.6, still: float | None = None, progress: bool = False) -> pathlib.Path:
-  """Writes the GIF (default DIR/figures/chains.gif): ``seconds`` of simulated time in
-  ``frames`` frames, each panel ``view`` metres wide around its chain; with ``still``, the one
-  frame at ``still`` simulated seconds as a PNG (default DIR/figures/chains.png). ``progress``:
-  a bar of the frames drawn on stderr (the command line's)."""
+def _load(d: pathlib.Path, seconds: float, fps: int, frames: int):
+  """(results, its analysis run, the analysis cohorts that kept positions), the settings checked."""
   res = results.load(d)
   analysis = res.analysis()
   if analysis is None:
@@ -37,19 +33,11 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
                                    ("frames", frames, frames >= 2, ">= 2")):
     if not ok:
       raise ValueError(f"{name} {value}: must be {allowed}")
-  dt = analysis.control_dt
-  pos = [c.arrays()["positions"][0] for c in cohorts]  # (steps, robots, 2) of the first seed
-  recorded = min(len(p) for p in pos)
-  if still is not None:
-    if not 0 <= still < recorded * dt:
-      raise ValueError(f"--still {still}: allowed are 0 <= T < {recorded * dt:g} s (the recorded analysis run)")
-    seconds = still + dt
-  steps = min(recorded, max(2, int(round(seconds / dt))))
-  idx = np.unique(np.linspace(0, steps - 1, min(frames, steps)).round().astype(int))  # exactly `frames`, evenly
-  phys = analysis.meta["physics"][0]
-  radius, side = phys["body_diameter"] / 2, phys["arena_side"]
-  plt = figures.plt()
-  from matplotlib import animation
+  return res, analysis, cohorts
+
+
+def _panels(plt, cohorts, pos, radius: float, side: float):
+  """The figure, per panel (axes, positions, discs, link, trail, centre index), and the title."""
   n = len(cohorts)
   cols = min(n, 3)
   rows = -(-n // cols)
@@ -70,6 +58,32 @@ def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 3
     trail, = ax.plot([], [], color="tab:orange", lw=0.8, alpha=0.6)
     artists.append((ax, p, discs, link, trail, centre))
   stamp = fig.suptitle("", fontsize=9)
+
+  return fig, artists, stamp
+
+
+def animate(d: pathlib.Path, out: pathlib.Path | None = None, seconds: float = 30.0, fps: int = 6,
+            frames: int = 40, view: float = 1.6, still: float | None = None, progress: bool = False) -> pathlib.Path:
+  """Writes the GIF (default DIR/figures/chains.gif): ``seconds`` of simulated time in
+  ``frames`` frames, each panel ``view`` metres wide around its chain; with ``still``, the one
+  frame at ``still`` simulated seconds as a PNG (default DIR/figures/chains.png). ``progress``:
+  a bar of the frames drawn on stderr (the command line's)."""
+  res, analysis, cohorts = _load(d, seconds, fps, frames)
+  dt = analysis.control_dt
+  pos = [c.arrays()["positions"][0] for c in cohorts]  # (steps, robots, 2) of the first seed
+  recorded = min(len(p) for p in pos)
+  if still is not None:
+    if not 0 <= still < recorded * dt:
+      raise ValueError(f"--still {still}: allowed are 0 <= T < {recorded * dt:g} s (the recorded analysis run)")
+    seconds = still + dt
+  steps = min(recorded, max(2, int(round(seconds / dt))))
+  idx = np.unique(np.linspace(0, steps - 1, min(frames, steps)).round().astype(int))  # exactly `frames`, evenly
+  phys = analysis.meta["physics"][0]
+  radius, side = phys["body_diameter"] / 2, phys["arena_side"]
+  plt = figures.plt()
+  from matplotlib import animation
+  n = len(cohorts)
+  fig, artists, stamp = _panels(plt, cohorts, pos, radius, side)
 
   def draw(k):
     t = idx[k]

@@ -32,7 +32,7 @@ def plt():
   return pyplot
 
 
-def _grid(n: int, w: float, h: float, rows_per=1, **kw):
+def figure_grid(n: int, w: float, h: float, rows_per=1, **kw):
   p = plt()
   cols = min(n, 3)
   rws = -(-n // cols)
@@ -40,7 +40,7 @@ def _grid(n: int, w: float, h: float, rows_per=1, **kw):
   return fig, axes, cols
 
 
-def _save(fig, path):
+def save(fig, path):
   path = pathlib.Path(path)
   results.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix[1:]))
   plt().close(fig)
@@ -65,7 +65,7 @@ def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, step
   (``after_step``: its parent's step) counts its time from the branch."""
   zoom = steps * control_dt / MIN > 10
   rows_per = 2 if zoom else 1
-  fig, axes, cols = _grid(len(cohorts), 4.3, 2.6 * rows_per + 0.4, rows_per=rows_per)
+  fig, axes, cols = figure_grid(len(cohorts), 4.3, 2.6 * rows_per + 0.4, rows_per=rows_per)
   for i, (c, pi) in enumerate(zip(cohorts, pi_logs, strict=False)):
     panels = [axes[rows_per * (i // cols) + k][i % cols] for k in range(rows_per)]
     t = (np.arange(pi.shape[1]) + 1) * log_every * control_dt / MIN
@@ -102,7 +102,7 @@ def intrinsic_pi(path, cohorts, pi_logs, log_every: int, control_dt: float, step
       axes[rows_per * (j // cols) + k][j % cols].axis("off")
   handles, labels = axes[0][0].get_legend_handles_labels()
   fig.legend(handles, labels, loc="outside lower center", ncol={1: 1, 2: 2}.get(cols, 4), fontsize=7)
-  _save(fig, path)
+  save(fig, path)
 
 
 def trajectories(path, res: results.Results):
@@ -111,7 +111,7 @@ def trajectories(path, res: results.Results):
   m, steps = res.exp.metrics, res.exp.steps
   head_min = min(m.traj_head, steps) * res.control_dt / MIN
   tail_min = min(m.traj_tail, steps) * res.control_dt / MIN
-  fig, axes, cols = _grid(len(res.cohorts), 3.5, 3.6)
+  fig, axes, cols = figure_grid(len(res.cohorts), 3.5, 3.6)
   for i, c in enumerate(res.cohorts):
     z = c.arrays()
     ax = axes[i // cols][i % cols]
@@ -123,7 +123,7 @@ def trajectories(path, res: results.Results):
     ax.legend(fontsize=6, loc="upper right")
   for j in range(len(res.cohorts), axes.size):
     axes.flat[j].axis("off")
-  _save(fig, path)
+  save(fig, path)
 
 
 def coverage(path_total, path_window, res: results.Results):
@@ -139,7 +139,7 @@ def coverage(path_total, path_window, res: results.Results):
          title="Coverage entropy of the visits so far (median over seeds)")
   _plain_log(ax.xaxis)
   ax.legend(fontsize=7, ncol=2)
-  _save(fig, path_total)
+  save(fig, path_total)
   fig, ax = p.subplots(figsize=(6, 3.6), layout="constrained")
   w = res.exp.metrics.coverage_window
   for c in res.cohorts:
@@ -152,7 +152,7 @@ def coverage(path_total, path_window, res: results.Results):
   ax.set_title(f"Coverage entropy per {w:,}-step window ({w * res.control_dt / MIN:.1f} min)\n"
                f"median over seeds, moving mean of {k} windows", fontsize=9)
   ax.legend(fontsize=7, ncol=2)
-  _save(fig, path_window)
+  save(fig, path_window)
 
 
 def _centres(c) -> list[str]:
@@ -194,7 +194,7 @@ def policies(path, res: results.Results):
   cb.set_label("alpha(a|s): probability of action a in state s")
   fig.suptitle(f"Final policy and sensor distribution of seed {res.cohorts[0].spec.runs[0].seed}, controller 0.\n"
                "Bins labelled by their centre as a fraction of v_max; combined controllers: left|right", fontsize=8)
-  _save(fig, path)
+  save(fig, path)
 
 
 def transients(path, analysis: results.Results, steps: int = 150):
@@ -221,7 +221,7 @@ def transients(path, analysis: results.Results, steps: int = 150):
     ax.set(ylim=(-1.05, 1.05), ylabel=f"{c.label}\n[/ v_max]", xlabel="time in the analysis run [s]")
   axes[0][0].legend(fontsize=6, ncol=4, loc="upper right")
   fig.suptitle(f"Centre robot's wheels, seed {analysis.cohorts[0].spec.runs[0].seed}, learning frozen", fontsize=9)
-  _save(fig, path)
+  save(fig, path)
 
 
 def sweep_lines(rows, key: str, by=()) -> dict:
@@ -272,7 +272,7 @@ def sweep(path, rows, key: str, xlabel: str, log: bool = False, by=()):
     if log or all(t.is_integer() for t in ticks):  # counts (bins, robots) at the values swept, as given
       ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
   axes[0].legend(fontsize=7, title="mean over seeds, 95 % CI", title_fontsize=7)
-  _save(fig, path)
+  save(fig, path)
 
 
 def recorded_pi(path, res: results.Results):
@@ -296,7 +296,7 @@ def recorded_pi(path, res: results.Results):
   ax.set(xlabel="configuration (robots-controllers)", ylabel="recorded-data PI per robot [bits]",
          title=f"Recorded-data PI, {res.exp.metrics.record_bins} bins per wheel\n(mean ± sd over seeds)")
   ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))  # outside: never over a bar
-  _save(fig, path)
+  save(fig, path)
 
 
 def seeds(path_hist, path_ci, rows):
@@ -308,7 +308,7 @@ def seeds(path_hist, path_ci, rows):
   ax.hist(pi, bins=30, color="0.4", label=f"{len(pi)} seeds")
   ax.set(xlabel="final intrinsic PI [bits]", ylabel="runs")
   ax.legend(fontsize=7)
-  _save(fig, path_hist)
+  save(fig, path_hist)
   ns = np.unique(np.geomspace(4, len(pi), 12).astype(int))
   half = [stats.mean_ci(pi[:n])[1] for n in ns]
   fig, ax = p.subplots(figsize=(5, 3.3), layout="constrained")
@@ -318,70 +318,4 @@ def seeds(path_hist, path_ci, rows):
   _plain_log(ax.xaxis)
   _plain_log(ax.yaxis)
   ax.legend(fontsize=7)
-  _save(fig, path_ci)
-
-
-def optimum(out, rows) -> list[str]:
-  """`pimax optimum`'s figures: the learned J against the attainable maximum per controller, by
-  configuration (optimum_learned.png); and per combined configuration the distributions over
-  starts of (local maximum / best) for the full family from product starts and for the split
-  subfamily (optimum_geometry.png). Returns the file names written."""
-  p = plt()
-  out = pathlib.Path(out)
-  full = [r for r in rows if r["family"] == "full"]
-  labels = list(dict.fromkeys(r["label"] for r in full))
-  fig, ax = p.subplots(figsize=(5.5, 4), layout="constrained")
-  for i, lab in enumerate(labels):
-    mine = [r for r in full if r["label"] == lab]
-    ax.scatter([r["j_best"] for r in mine], [r["j_learned"] for r in mine], s=10, color=f"C{i}", label=lab)
-  top = max(max(r["j_best"] for r in full), 1e-3) * 1.05
-  ax.plot([0, top], [0, top], color="0.5", lw=0.8, ls="--", label="learned = attainable")
-  ax.set(xlabel="attainable J on the learned model [bits]", ylabel="J of the learned policy [bits]",
-         xlim=(0, top), ylim=(0, top), title="each controller: its policy against the maximum on its model")
-  ax.legend(fontsize=7)
-  _save(fig, out / "optimum_learned.png")
-  made = ["optimum_learned.png"]
-  combined = [lab for lab in labels if any(r["label"] == lab and r["family"] == "split-subfamily" for r in rows)]
-  if combined:
-    fig, axes = p.subplots(1, len(combined), figsize=(3.2 * len(combined), 3.3), layout="constrained", squeeze=False)
-    for ax, lab in zip(axes[0], combined, strict=False):
-      data = [np.concatenate([np.asarray(r["ratios"]) for r in rows if r["label"] == lab and r["family"] == fam])
-              for fam in ("full-from-product", "split-subfamily")]
-      ax.boxplot(data, showfliers=False)
-      ax.set_xticks([1, 2], ["full family\n(product starts)", "split subfamily"])
-      ax.set(title=f"{lab}: {len(data[0])} ascents each", ylabel="local maximum / best J", ylim=(0, 1.02))
-    _save(fig, out / "optimum_geometry.png")
-    made.append("optimum_geometry.png")
-  return made
-
-
-def against(path, compared: list[dict], base_name: str):
-  """`report --against`: per metric, every shared configuration's runs here beside the base's
-  (one dot per seed, the bar its mean), a star where Holm's correction keeps the difference."""
-  plt()
-  metrics = list(dict.fromkeys(r["metric"] for r in compared))
-  fig, axes, cols = _grid(len(metrics), 4.2, 3.3)
-  for k, metric in enumerate(metrics):
-    ax = axes[k // cols][k % cols]
-    mine = [r for r in compared if r["metric"] == metric]
-    for i, r in enumerate(mine):
-      for off, vals, colour, lab in (
-        (-0.18, r["values"], "tab:blue", "here"),
-        (0.18, r["base_values"], "0.5", base_name),
-      ):
-        v = np.asarray(vals, float)
-        v = v[np.isfinite(v)]
-        if len(v):
-          jitter = np.linspace(-0.06, 0.06, len(v))
-          ax.scatter(i + off + jitter, v, s=7, color=colour, label=lab if i == 0 else None)
-          ax.hlines(v.mean(), i + off - 0.12, i + off + 0.12, color=colour, lw=1.5)
-      if r["p_holm"] is not None and r["p_holm"] < 0.05:
-        ax.annotate("*", (i, 1.0), xycoords=("data", "axes fraction"), ha="center", va="top", fontsize=12)
-    ax.set_xticks(range(len(mine)), [r["label"] for r in mine])
-    ax.set(xlabel="configuration (robots-controllers)", ylabel=mine[0]["name"], title=mine[0]["name"].split(" [")[0])
-    if k == 0:
-      ax.legend(fontsize=7)
-  for k in range(len(metrics), len(axes) * cols):
-    axes[k // cols][k % cols].set_visible(False)
-  fig.suptitle(f"here against {base_name}: one dot per seed, line at the mean; * differs under Holm", fontsize=9)
-  _save(fig, path)
+  save(fig, path_ci)
