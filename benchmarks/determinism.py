@@ -90,8 +90,8 @@ def compare(a: pathlib.Path, b: pathlib.Path) -> dict:
 
 
 def _run(args, env):
-  return subprocess.Popen([sys.executable, "-m", "pimax.cli", *args], cwd=common.ROOT, env=env, stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, text=True)
+  return subprocess.Popen([sys.executable, "-m", "pimax.app.cli", *args], cwd=common.ROOT, env=env,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 def main():

@@ -24,7 +24,7 @@ from benchmarks import common
 def _batch(rng, k: int, s: int):
   import jax.numpy as jnp
 
-  from pimax import rule
+  from pimax.core import rule
   st = rule.init(s, s)
   stack = lambda x: jnp.broadcast_to(x, (k,) + x.shape)
   delta = rng.dirichlet(np.full(s, 0.3), (k, s, s)).astype(np.float32)
@@ -37,7 +37,7 @@ def measure(k: int, s: int, steps: int, repeats: int) -> dict:
   import jax
   import jax.numpy as jnp
 
-  from pimax import rule
+  from pimax.core import rule
   rng = np.random.default_rng(s)
   st = _batch(rng, k, s)
   xs = jnp.asarray(rng.integers(0, s, (steps, k, 3)), jnp.int32)

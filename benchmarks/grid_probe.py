@@ -126,7 +126,7 @@ def ceiling(worlds: int, threads: int, steps: int) -> float:
 def end_to_end(steps: int, threads: int | None) -> dict:
   """`pimax run configs/paper.toml` at ``steps`` steps in a subprocess; its first segment's record."""
   with tempfile.TemporaryDirectory() as d:
-    cmd = [sys.executable, "-m", "pimax.cli", "run", "configs/paper.toml", "--out", str(pathlib.Path(d) / "grid"),
+    cmd = [sys.executable, "-m", "pimax.app.cli", "run", "configs/paper.toml", "--out", str(pathlib.Path(d) / "grid"),
            "--quiet", "--set", f"steps={steps}", "--set", "chunk=1000", "--set", f"checkpoint_every={steps}",
            "--set", "keep_period=0", "--set", f"metrics.record_window={steps // 2}",
            "--set", f"metrics.traj_head={min(6000, steps)}", "--set", f"metrics.traj_tail={min(60000, steps)}",

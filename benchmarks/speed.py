@@ -144,7 +144,7 @@ def load(path: str, sets: list[str]):
 
 def default_run(threads: int | None) -> dict:
   with tempfile.TemporaryDirectory(prefix="pimax-speed-") as d:
-    cmd = [sys.executable, "-m", "pimax.cli", "run", "configs/default.toml", "--out", f"{d}/default", "--quiet"]
+    cmd = [sys.executable, "-m", "pimax.app.cli", "run", "configs/default.toml", "--out", f"{d}/default", "--quiet"]
     if threads:
       cmd += ["--threads", str(threads)]
     t0 = time.perf_counter()
@@ -168,7 +168,7 @@ def short_run(threads: int | None, repeats: int = 3) -> dict:
   calls = []
   for _ in range(repeats):
     with tempfile.TemporaryDirectory(prefix="pimax-speed-") as d:
-      cmd = [sys.executable, "-m", "pimax.cli", "run", "configs/default.toml", "--out", f"{d}/short"]
+      cmd = [sys.executable, "-m", "pimax.app.cli", "run", "configs/default.toml", "--out", f"{d}/short"]
       cmd += [a for kv in SHORT for a in ("--set", kv)] + (["--threads", str(threads)] if threads else [])
       t0 = time.perf_counter()
       proc = subprocess.Popen(cmd, cwd=common.ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

@@ -23,12 +23,12 @@ TOY = dict(name="toy", robots=[1], control=["split", "combined"], bins=[3], seed
 
 def cli(*args, env=None, **kw) -> subprocess.Popen:
   """`pimax ARGS` in a subprocess, from the repository root, output merged."""
-  return subprocess.Popen([sys.executable, "-m", "pimax.cli", *map(str, args)], stdout=subprocess.PIPE,
+  return subprocess.Popen([sys.executable, "-m", "pimax.app.cli", *map(str, args)], stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env, **kw)
 
 
 def cli_run(*args, timeout=600, env=None, cwd=ROOT) -> subprocess.CompletedProcess:
-  return subprocess.run([sys.executable, "-m", "pimax.cli", *map(str, args)], capture_output=True, text=True,
+  return subprocess.run([sys.executable, "-m", "pimax.app.cli", *map(str, args)], capture_output=True, text=True,
                         cwd=cwd, env=env, timeout=timeout)
 
 
@@ -79,7 +79,7 @@ def interrupt_after_checkpoint(config_path, out, sig, step=400, extra=(), timeou
   """Starts `pimax run CONFIG --out OUT`, waits until the checkpoint at ``step`` is complete
   (orbax renames it into place when it is), sends ``sig`` and returns (returncode, stdout,
   stderr). Raises if the run ends first."""
-  proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(config_path), "--out", str(out), "--quiet",
+  proc = subprocess.Popen([sys.executable, "-m", "pimax.app.cli", "run", str(config_path), "--out", str(out), "--quiet",
                            *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
   deadline = time.time() + timeout
   while not (pathlib.Path(out) / "checkpoints" / str(step)).is_dir():
@@ -100,7 +100,7 @@ def signal_once_running(config_path, out, sigs, extra=(), timeout=300):
   after the last was announced (signals sent back to back merge into one), and returns
   (returncode, stdout, stderr)."""
   import threading
-  proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(config_path), "--out", str(out), *extra],
+  proc = subprocess.Popen([sys.executable, "-m", "pimax.app.cli", "run", str(config_path), "--out", str(out), *extra],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
   err, grew = [], threading.Condition()
 

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from pimax import config as cfg
-from pimax import maps, rule, schedules
+from pimax.core import maps, rule, schedules
 from pimax.engine import layout
 from pimax.engine import metrics as M
 from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block

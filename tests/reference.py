@@ -1,7 +1,7 @@
 """An independent plain-loop NumPy float64 implementation of docs/method.md §1.
 
 Written from the spec's formulas with explicit loops and no shared code with
-pimax.rule, so the two can be compared.
+pimax.core.rule, so the two can be compared.
 """
 
 import math

@@ -31,7 +31,7 @@ def _one_line_error(proc, text):
 def test_version_and_help_with_defaults():
   out = cli_run("--version")
   assert out.returncode == 0 and out.stdout.strip() == f"pimax {pimax.__version__}"
-  from pimax import cli as cli_mod
+  from pimax.app import cli as cli_mod
   parser = cli_mod._parser()
   subs = next(a for a in parser._actions if a.dest == "cmd").choices
   assert set(subs) == {"run", "resume", "analyze", "report", "animate", "slim", "migrate", "join", "optimum",
@@ -49,7 +49,7 @@ def test_version_and_help_with_defaults():
 
 
 def test_a_bad_config_is_rejected_before_jax_is_imported(tmp_path):
-  code = ("import sys; from pimax import cli; "
+  code = ("import sys; from pimax.app import cli; "
           f"rc = cli.main(['run', {DEFAULT!r}, '--out', {str(tmp_path / 'o')!r}, '--set', 'bins=[1]']); "
           "print(rc, 'jax' in sys.modules, 'mujoco' in sys.modules)")
   out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -125,7 +125,7 @@ def test_from_a_step_the_parent_does_not_hold_is_refused_before_jax(toy, tmp_pat
 def test_hints_say_pimax_where_the_pimax_on_path_is_the_one_that_ran(tmp_path, monkeypatch):
   """One rule for every hint and message: the path that ran ('venv/bin/pimax'), or 'pimax'
   where typing that runs the same file (an activated environment)."""
-  from pimax import cli, stopper
+  from pimax.app import cli, stopper
   exe = tmp_path / "venv" / "bin" / "pimax"
   exe.parent.mkdir(parents=True)
   exe.write_text("")
@@ -289,7 +289,7 @@ def test_ctrl_c_during_compilation_exits_130_at_once(long_toy, tmp_path):
   import time
   cfg, _ = long_toy
   env = dict(__import__("os").environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "cache"))  # compile for real
-  proc = subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(cfg), "--out", str(tmp_path / "o")],
+  proc = subprocess.Popen([sys.executable, "-m", "pimax.app.cli", "run", str(cfg), "--out", str(tmp_path / "o")],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
   deadline = time.time() + 120
   while not (tmp_path / "o" / "config.json").is_file():  # written just before the chunk program compiles
@@ -324,13 +324,14 @@ def test_the_ctrl_c_watch_undoes_itself(tmp_path):
   """`stopper.watch` takes SIGINT, SIGTERM and the wakeup fd; its undo puts all back as they were."""
   import signal
 
-  from pimax import stopper
+  from pimax.app import stopper
+  from pimax.engine import stop
   before = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
   undo = stopper.watch(tmp_path, 10)
   assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] != before
-  stopper.arm(200, 200, 1.0)
-  assert stopper.requested() is None and stopper.disarm() is None
+  stop.arm(200, 200, 1.0)
+  assert stop.requested() is None and stop.disarm() is None
   undo()
   assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == before
-  assert stopper.requested() is None  # no watch in force: library use keeps KeyboardInterrupt
+  assert stop.requested() is None  # no watch in force: library use keeps KeyboardInterrupt
   assert signal.set_wakeup_fd(-1) == -1  # none was set before the watch, and none is now

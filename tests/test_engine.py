@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from pimax import config, results
-from pimax.chain import meta as chain_meta
 from pimax.engine import api, branch, checkpoint, program
+from pimax.engine import meta as chain_meta
 from tests import helpers
 from tests.helpers import (
   ROOT,
@@ -332,7 +332,7 @@ def test_the_exact_gradient_runs_end_to_end_logs_j_and_resumes_bitwise(tmp_path)
   """learning.gradient = "exact" through the engine: other policies than the paper's gradient
   from the same seeds, J logged as the model's stationary PI of the learner (rule.j_of), and a
   resume from the mid-run checkpoint bit for bit."""
-  from pimax import rule
+  from pimax.core import rule
   data = dict(TOY, name="exact", steps=400, chunk=200, checkpoint_every=200, learning=dict(gradient="exact"))
   exact, paper = tmp_path / "exact", tmp_path / "paper"
   api.run(config.from_dict(data), exact, quiet=True)

@@ -177,7 +177,7 @@ def test_a_first_save_killed_is_no_dead_end(long_toy, tmp_path):
 
 
 def test_an_atomic_write_that_fails_leaves_the_old_file_and_names_the_path(tmp_path):
-  from pimax import cli
+  from pimax.app import cli
   from pimax.results import atomic, atomic_text
   f = tmp_path / "config.json"
   atomic_text(f, "old")
@@ -269,7 +269,7 @@ def test_a_read_only_out_is_one_line(tmp_path):
 )
 def test_bad_values_are_one_line_before_jax(sets, text, tmp_path):
   args = [a for s in sets for a in ("--set", s)]
-  code = ("import sys; from pimax import cli; "
+  code = ("import sys; from pimax.app import cli; "
           f"rc = cli.main(['run', {str(ROOT / 'configs' / 'paper.toml')!r}, '--out', {str(tmp_path / 'o')!r}, "
           f"*{args!r}]); print(rc, 'jax' in sys.modules)")
   proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -293,7 +293,7 @@ def test_migrate_and_a_non_utf8_file_are_one_line(tmp_path):
 @pytest.mark.slow
 def test_mjx_jax_needs_no_warp(tmp_path):
   """`simulator = "mjx"` with `impl = "jax"` runs end to end with warp-lang hidden."""
-  code = ("import sys; sys.modules['warp'] = None; from pimax import cli; "
+  code = ("import sys; sys.modules['warp'] = None; from pimax.app import cli; "
           f"sys.exit(cli.main(['run', {DEFAULT!r}, '--out', {str(tmp_path / 'o')!r}, '--quiet', "
           "'--set', 'simulator=\"mjx\"', '--set', 'impl=\"jax\"', '--set', 'robots=[1]', '--set', 'seeds=2', "
           "'--set', 'steps=200', '--set', 'chunk=100', '--set', 'checkpoint_every=200', "

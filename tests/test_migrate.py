@@ -6,7 +6,8 @@ import shutil
 
 import pytest
 
-from pimax import migrate, results
+from pimax import results
+from pimax.app import migrate
 from tests.helpers import ROOT
 
 COMMITTED = sorted(p.parent for p in (ROOT / "results").rglob("config.json") if "checkpoints" not in p.parts)

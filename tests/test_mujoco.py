@@ -218,8 +218,8 @@ def test_an_upscaled_branch_is_reported_against_scratch(toy, tmp_path):
 
 
 def test_the_unrolled_threefry_gives_jaxs_threefry_bits():
-  """pimax.prng.IMPL against JAX's threefry2x32 on the draws a run makes, jitted and vmapped."""
-  from pimax import prng
+  """pimax.core.prng.IMPL against JAX's threefry2x32 on the draws a run makes, jitted and vmapped."""
+  from pimax.core import prng
   logits = jnp.log(jnp.arange(1.0, 17.0))
 
   def draws(k):
@@ -263,7 +263,7 @@ def test_the_unrolled_threefry_gives_jaxs_bits_at_every_width(dtype):
   """random_bits at 8, 16 and 64 bits too (64 under x64, scoped to this test)."""
   import contextlib
 
-  from pimax import prng
+  from pimax.core import prng
   ctx = jax.enable_x64(True) if dtype == "uint64" else contextlib.nullcontext()
   with ctx:
     for seed in (0, 3, 2**31 + 5):

@@ -9,7 +9,9 @@ import shutil
 import numpy as np
 import pytest
 
-from pimax import maps, optimum, results
+from pimax import results
+from pimax.app import optimum
+from pimax.core import maps
 from pimax.tabular import worlds as tabular
 from tests import helpers
 from tests.helpers import cli_run
@@ -55,7 +57,7 @@ def _ends(delta, starts: int, seed: int = 0):
   import jax
   import jax.numpy as jnp
 
-  from pimax import rule
+  from pimax.core import rule
   n_s, n_a = delta.shape[:2]
   a0 = jnp.asarray(optimum._dirichlet(np.random.default_rng(seed), (starts, n_s, n_a)))
   ends, j, _, ok = jax.jit(lambda a: optimum._ascent(optimum._full_family(jnp.asarray(delta), 1e-6), a, 1e-5, 50,
@@ -86,7 +88,7 @@ def test_the_adaptive_step_never_lowers_j_where_a_fixed_one_does():
   import jax
   import jax.numpy as jnp
 
-  from pimax import rule
+  from pimax.core import rule
   rng = np.random.default_rng(1)
   for _ in range(2):  # the second draw of this generator is such a model
     nxt = rng.integers(0, 4, size=(4, 4))

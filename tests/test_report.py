@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from pimax import config, results
+from pimax.core.rule import LearnerState
 from pimax.engine import api
 from pimax.engine.finals import Finals
 from pimax.report import against, animate, claims, figures, report, stats
-from pimax.rule import LearnerState
 from tests.helpers import TOY, npz
 
 LOGS = 4
@@ -131,7 +131,7 @@ def test_a_comparison_repeated_over_a_sweeps_points_is_corrected_by_holm(tmp_pat
   f = dict(three[0], held=True, held_holm=False)
   assert claims.verdict(f, 8) == "held alone, not under Holm over 3"
   assert claims.verdict(dict(f, held_holm=True), 8) == "**held**, also under Holm over 3"
-  from pimax import cli
+  from pimax.app import cli
   assert cli.main(["report", str(res.dir)]) == 0
   md = (res.dir / "report.md").read_text()
   assert "| finding | test | reading | result | p | Holm p (of) |" in md and "not shown (8 seeds)" in md
@@ -160,7 +160,7 @@ def test_directories_that_ran_parts_of_a_sweep_apart_are_reported_as_one(tmp_pat
   held = _held(claims.findings(joined))
   assert held[f"{vs} (torque_limit=0.002)"] and held[f"{vs} (torque_limit=0.004)"]
   assert held["2: the single robot with split control (1-2) gets close to its bound log2 4 (torque_limit=0.002)"]
-  from pimax import cli
+  from pimax.app import cli
   assert cli.main(["report", str(chains.dir), "--with", str(single.dir)]) == 0
   assert _held(json.loads((chains.dir / "findings.json").read_text())) == held
   md = (chains.dir / "report.md").read_text()
@@ -433,7 +433,7 @@ def _optimum_dir(res, full_ratio, split_ratio, full_distinct=5, split_distinct=5
   ``split_ratio`` (split subfamily) of the best, with those counts of distinct maxima."""
   import csv
 
-  from pimax import optimum
+  from pimax.app import optimum
   out = res.dir / "optimum"
   out.mkdir()
   rows, starts = [], {}
@@ -460,7 +460,7 @@ def _optimum_dir(res, full_ratio, split_ratio, full_distinct=5, split_distinct=5
 
 
 def test_against_compares_every_shared_configuration_by_distribution(tmp_path, capsys):
-  from pimax import cli
+  from pimax.app import cli
   here = _synthetic(tmp_path / "here", combined_cov=2.0)
   base = _synthetic(tmp_path / "base", combined_cov=3.0)  # the same draws: only the combined coverage differs
   # the base was written before J was logged: its summary lacks the column, its optimum has J

@@ -1,4 +1,4 @@
-"""pimax.rule against the plain-loop float64 reference and hand-derived cases."""
+"""pimax.core.rule against the plain-loop float64 reference and hand-derived cases."""
 
 import chex
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pimax import rule, schedules
+from pimax.core import rule, schedules
 from tests.reference import RefLearner
 
 

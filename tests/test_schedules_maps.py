@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pimax import maps, rule, schedules
+from pimax.core import maps, rule, schedules
 
 
 def test_schedules_at_a_few_k():

@@ -41,7 +41,7 @@ null_shifts = 3
 
 def _pimax(devices, *args):
   env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-  proc = subprocess.run([sys.executable, "-m", "pimax.cli", *args, "--quiet"], capture_output=True,
+  proc = subprocess.run([sys.executable, "-m", "pimax.app.cli", *args, "--quiet"], capture_output=True,
                         text=True, cwd=ROOT, env=env, timeout=900)
   return proc
 
@@ -132,7 +132,7 @@ def test_two_processes_of_two_devices_agree_with_one_process_of_four(runs):
   for i in range(2):
     env = dict(os.environ, PIMAX_DISTRIBUTED="1", JAX_COORDINATOR_ADDRESS="127.0.0.1:23471", JAX_NUM_PROCESSES="2",
                JAX_PROCESS_ID=str(i), JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    procs.append(subprocess.Popen([sys.executable, "-m", "pimax.cli", "run", str(base / "mixed.toml"), "--out",
+    procs.append(subprocess.Popen([sys.executable, "-m", "pimax.app.cli", "run", str(base / "mixed.toml"), "--out",
                                    str(mh), "--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True))
   logs = [p.communicate(timeout=900)[0] for p in procs]
@@ -177,8 +177,8 @@ def test_pimax_gives_a_wide_c_experiment_cpu_devices_of_its_own(tmp_path):
                                                                           'control = ["split"]')
                  .replace("seeds = 3", "seeds = 48"))
   env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-  proc = subprocess.run([sys.executable, "-m", "pimax.cli", "run", str(cfg), "--out", str(tmp_path / "w"), "--threads",
-                         "2"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=900)
+  proc = subprocess.run([sys.executable, "-m", "pimax.app.cli", "run", str(cfg), "--out", str(tmp_path / "w"),
+                          "--threads", "2"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=900)
   assert proc.returncode == 0, proc.stdout + proc.stderr
   assert "learning on 2 cpu device(s)" in proc.stderr
   assert json.loads((tmp_path / "w" / "config.json").read_text())["layout"]["device_count"] == 2

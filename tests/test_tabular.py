@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pimax import schedules
+from pimax.core import schedules
 from pimax.tabular import worlds as tabular
 from tests import helpers
 

@@ -4,9 +4,9 @@ holds the typed experiment, `checks` its validation, and both import this)."""
 from __future__ import annotations
 
 from pimax.chain import params as chain_params
+from pimax.core.kinds import SCHEDULES as SCHEDULES  # re-exported: the config names them
 
 SCHEMA_VERSION = 2  # of config.json; 1 had no version (and other physics defaults)
-SCHEDULES = ("harmonic", "floored", "warm", "warm_floored", "constant")
 CONTROL = ("split", "combined")
 SIMULATORS = ("auto", "mujoco", "mjx")
 IMPLS = ("auto", "jax", "warp")

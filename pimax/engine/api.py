@@ -11,16 +11,19 @@ import pathlib
 import shutil
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 
 import pimax
 from pimax import config as cfg
 from pimax import results
-from pimax.chain import meta as chain_meta
 from pimax.engine import branch, checkpoint, finals, loop, program, sharding, simulator
+from pimax.engine import meta as chain_meta
 from pimax.engine import plan as plan_mod
+
+# The end-of-run figure: (path, cohorts, per-cohort PI logs, log_every, control_dt, steps, branch step).
+Figure = Callable[..., object]
 
 
 class ResumeError(ValueError):
@@ -52,8 +55,9 @@ def config_record(plan: plan_mod.Plan, parent: dict | None, seg: dict) -> dict:
 
 
 def _finish(engine: program.Engine, state: program.State, streams: list, out: pathlib.Path, meta: dict,
-            clock: _Phases | None = None) -> list[dict]:
-  """The results of the final state, and the end-of-run figure, from the values in hand."""
+            clock: _Phases | None = None, figure: Figure | None = None) -> list[dict]:
+  """The results of the final state, and the end-of-run figure (``figure``, if given: the
+  engine draws nothing itself), from the values in hand."""
   plan = engine.plan
   saved = [sv.runs(c.size) for c, sv in zip(plan.cohorts, sharding.host(engine.to_saveable(state)), strict=False)]
   finals = engine.finals(saved)
@@ -62,11 +66,9 @@ def _finish(engine: program.Engine, state: program.State, streams: list, out: pa
                        writer=sharding.is_writer())
   if clock:
     clock.lap("results_s")
-  if sharding.is_writer():
-    from pimax.report import figures
-    figures.intrinsic_pi(out / "intrinsic_pi.png", cohorts, [sv.pi_log for sv in saved],
-                         plan.exp.metrics.log_every, plan.cohorts[0].params.control_dt, plan.exp.steps,
-                         results.branch_step(meta))
+  if figure is not None and sharding.is_writer():
+    figure(out / "intrinsic_pi.png", cohorts, [sv.pi_log for sv in saved], plan.exp.metrics.log_every,
+           plan.cohorts[0].params.control_dt, plan.exp.steps, results.branch_step(meta))
   if clock:
     clock.lap("figure_s")
   return rows
@@ -81,8 +83,11 @@ def announce(plan: plan_mod.Plan, threads: int | None) -> str:
           f"physics: {where} ({plan.simulator_why}); learning on {plan.devices} {plan.backend} device(s)")
 
 
-def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: int | None = None, kind: str = "run"):
-  """Runs ``exp`` into ``out`` (afresh, or from ``exp.init.parent``). Returns (plan, rows, timing)."""
+def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: int | None = None, kind: str = "run",
+        figure: Figure | None = None):
+  """Runs ``exp`` into ``out`` (afresh, or from ``exp.init.parent``); ``figure`` draws the
+  end-of-run figure (the command line passes `pimax.report.figures.intrinsic_pi`). Returns
+  (plan, rows, timing)."""
   out = pathlib.Path(out)
   if checkpoint.steps(out):
     raise ResumeError(f"{out} already holds checkpoints: `pimax resume {out}` continues it, or choose another --out")
@@ -104,7 +109,7 @@ def run(exp: cfg.Experiment, out: pathlib.Path, quiet: bool = False, threads: in
     results.write_config(out, meta)
     if seeded:
       results.write_seed(out, seeded)
-  return plan, *_loop_and_finish(engine, state, out, 0, quiet, meta, clock, seg)
+  return plan, *_loop_and_finish(engine, state, out, 0, quiet, meta, clock, seg, figure)
 
 
 class _Phases:
@@ -127,7 +132,7 @@ class _Phases:
 
 
 def _loop_and_finish(engine: program.Engine, state: program.State, out: pathlib.Path, start: int, quiet: bool,
-                     meta: dict, clock: _Phases, seg: dict) -> tuple[list[dict], dict]:
+                     meta: dict, clock: _Phases, seg: dict, figure: Figure | None) -> tuple[list[dict], dict]:
   """The loop from ``start``, then the results: (rows, timing), the segment's last timing
   record carrying every phase and rewritten into timing.json."""
   clock.lap("build_s")
@@ -136,7 +141,7 @@ def _loop_and_finish(engine: program.Engine, state: program.State, out: pathlib.
   if not quiet and sharding.is_writer():  # a few seconds more (the recorded PI's null compiles): say so
     print(f"{engine.plan.exp.name}: writing the results (final arrays, recorded PI and its null, files, figure)",
           file=sys.stderr, flush=True)
-  rows = _finish(engine, state, streams, out, meta, clock)
+  rows = _finish(engine, state, streams, out, meta, clock, figure)
   timing = dict(timing, phases_s=dict(clock.phases))
   if sharding.is_writer():
     results.write_timing(out, timing)
@@ -156,7 +161,8 @@ def segment(plan: plan_mod.Plan, kind: str, threads: int | None, phases: dict | 
               versions=dict(jax=jax.__version__, mujoco=mujoco.__version__), phases_s=phases or {})
 
 
-def resume(out: pathlib.Path, sets: Sequence[str] = (), quiet: bool = False, threads: int | None = None):
+def resume(out: pathlib.Path, sets: Sequence[str] = (), quiet: bool = False, threads: int | None = None,
+           figure: Figure | None = None):
   """Continues ``out`` from its latest finished checkpoint, bit-identical to an uninterrupted
   run on the same layout. Refuses another config, layout, simulator, physics or chain model."""
   out = pathlib.Path(out)
@@ -192,7 +198,7 @@ def resume(out: pathlib.Path, sets: Sequence[str] = (), quiet: bool = False, thr
   step, saved = checkpoint.restore(out, engine)
   state = engine.from_checkpoint(saved)
   return plan, *_loop_and_finish(engine, state, out, step, quiet, meta, clock,
-                                 segment(plan, "resume", threads, clock.phases))
+                                 segment(plan, "resume", threads, clock.phases), figure)
 
 
 def analysis_experiment(d: pathlib.Path, steps: int) -> cfg.Experiment:
@@ -212,7 +218,8 @@ def analysis_experiment(d: pathlib.Path, steps: int) -> cfg.Experiment:
   return cfg.from_dict(data)
 
 
-def analyze(d: pathlib.Path, steps: int = 36_000, quiet: bool = False, threads: int | None = None):
+def analyze(d: pathlib.Path, steps: int = 36_000, quiet: bool = False, threads: int | None = None,
+            figure: Figure | None = None):
   """The learned controllers of DIR frozen, run ``steps`` more control steps from where they
   were, recording every action, sensor value and robot position; results in DIR/analysis/."""
   d = pathlib.Path(d)
@@ -220,4 +227,4 @@ def analyze(d: pathlib.Path, steps: int = 36_000, quiet: bool = False, threads: 
   out = d / "analysis"
   if out.exists():
     shutil.rmtree(out)
-  return run(exp, out, quiet=quiet, threads=threads, kind="analysis")
+  return run(exp, out, quiet=quiet, threads=threads, kind="analysis", figure=figure)

@@ -18,10 +18,11 @@ import jax
 import numpy as np
 
 from pimax import config as cfg
-from pimax import maps, results, rule
-from pimax.chain import meta as chain_meta
+from pimax import results
 from pimax.chain import model as chain_model
+from pimax.core import maps, rule
 from pimax.engine import checkpoint, program, sharding, simulator
+from pimax.engine import meta as chain_meta
 from pimax.engine.saved import SavedCohort
 
 

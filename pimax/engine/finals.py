@@ -96,7 +96,7 @@ def _shift_draw(n_shifts: int, length: int):
   null (every cohort of a run, and a resume's, share it)."""
   import jax
 
-  from pimax import prng
+  from pimax.core import prng
   from pimax.engine import metrics
   return jax.jit(jax.vmap(lambda s: metrics.null_shifts(jax.random.fold_in(prng.key(s), NULL_SALT), n_shifts, length)))
 

@@ -9,7 +9,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from pimax import schedules
+from pimax.core import schedules
 from pimax.engine.plan import Plan
 
 

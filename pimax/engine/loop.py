@@ -15,8 +15,8 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from pimax import results, stopper
-from pimax.engine import checkpoint, program, sharding
+from pimax import results
+from pimax.engine import checkpoint, program, sharding, stop
 
 
 class Interrupted(Exception):
@@ -106,7 +106,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
   DIR/timing.json. The time spent handing checkpoints to orbax and waiting for them is added to
   ``segment["phases_s"]["checkpoints_s"]``.
 
-  Returns (state, streams per cohort or None, timing). Under `stopper.watch` (the command
+  Returns (state, streams per cohort or None, timing). Under `pimax.app.stopper.watch` (the command
   line), a SIGINT or SIGTERM after the first chunk ends the loop at the end of its chunk with a
   checkpoint of that step; otherwise Ctrl-C waits for a checkpoint being written. Either way
   it raises `Interrupted` naming the last finished checkpoint.
@@ -125,7 +125,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
       step += exp.chunk
       first, now = clock.t_warm is None, time.perf_counter()
       t_warm = clock.t_warm = now if clock.t_warm is None else clock.t_warm
-      signum = stopper.disarm() if step == exp.steps else stopper.requested()  # after the last, a signal is at once
+      signum = stop.disarm() if step == exp.steps else stop.requested()  # after the last, a signal is at once
       if step % exp.checkpoint_every == 0 or step == exp.steps or signum is not None:
         clock.saving(checkpoint.save, mngr, step, engine, state)
         clock.record(step)
@@ -133,7 +133,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
         clock.saving(mngr.wait_until_finished)
         raise Interrupted(pathlib.Path(out), step, signum)
       if step < exp.steps and jax.process_count() == 1:
-        stopper.arm(step, exp.chunk, None if first else now - t_chunk)  # the first includes compilation
+        stop.arm(step, exp.chunk, None if first else now - t_chunk)  # the first includes compilation
       if first:
         bar.warm(step, t_warm - clock.t_start, len(plan.cohorts))
       else:
@@ -145,7 +145,7 @@ def run(engine: program.Engine, state: program.State, out: pathlib.Path, start: 
     have = checkpoint.steps(out)
     raise Interrupted(pathlib.Path(out), have[-1] if have else None) from None
   finally:
-    stopper.disarm()
+    stop.disarm()
     bar.close()
     try:
       mngr.close()

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
-from pimax import prng
+from pimax.core import prng
 from pimax.engine import finals as finals_mod
 from pimax.engine import layout, runs, sharding, simulator
 from pimax.engine.plan import Plan

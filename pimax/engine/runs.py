@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from pimax import config as cfg
-from pimax import maps, prng, rule, schedules
+from pimax.core import maps, prng, rule, schedules
 from pimax.engine import metrics
 from pimax.engine.blocks import RUN_BLOCK, blocked, rule_block
 from pimax.engine.layout import Flat, Part, RunParams

@@ -14,7 +14,7 @@ from typing import Any
 
 import jax
 
-from pimax import rule
+from pimax.core import rule
 
 
 @jax.tree_util.register_dataclass

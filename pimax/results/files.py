@@ -118,7 +118,7 @@ RETIRED = ("warp_graph",)  # MJX-Warp's substeps in one call, now always
 
 
 def needs_migration(meta: dict) -> list[str]:
-  """What config.json ``meta`` lacks or holds retired, by key (`pimax.migrate` fills it in)."""
+  """What config.json ``meta`` lacks or holds retired, by key (`pimax.app.migrate` fills it in)."""
   e = meta.get("experiment", {})
   out = [f"experiment.{k}" for k in RETIRED if k in e]
   out += [k for k, have in (("experiment.simulator", "simulator" in e),

@@ -9,7 +9,7 @@ import time
 import jax
 import numpy as np
 
-from pimax import schedules
+from pimax.core import schedules
 from pimax.results.files import atomic, atomic_text
 from pimax.tabular import worlds as tabular
 

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.optimize
 
-from pimax import rule, schedules
+from pimax.core import rule, schedules
 
 # --------------------------------------------------------------------------- worlds
 

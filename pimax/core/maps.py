@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from pimax.rule import LearnerState
+from pimax.core.rule import LearnerState
 
 
 def joint_index(i_l, i_r, b: int):

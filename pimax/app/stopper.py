@@ -32,23 +32,10 @@ import sys
 import threading
 import time
 
+from pimax.engine import stop
+
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 SAVE_WAIT_S = 120  # the longest a checkpoint being written is waited for
-
-
-class _State:
-  """What the signal thread and the run loop share, under one lock."""
-
-  def __init__(self):
-    self.lock = threading.Lock()
-    self.armed = False  # the loop stops at its chunk's end
-    self.signum: int | None = None  # the first signal received while armed
-    self.step = 0  # the last step the loop finished
-    self.chunk = 0
-    self.chunk_s: float | None = None  # the last chunk's wall time
-
-
-_STATE: _State | None = None  # the watch in force (None: none; library use keeps KeyboardInterrupt)
 
 
 def exit_code(signum: int) -> int:
@@ -78,34 +65,11 @@ def message(out: pathlib.Path, steps: int | None, resume: bool, prog: str = "pim
   return f"pimax: {what}; step {have[-1]:,} is saved: `{prog} resume {out}` continues from it"
 
 
-def arm(step: int, chunk: int, chunk_s: float | None) -> None:
-  """The run loop, after each chunk: a signal from now on stops it at the next chunk's end."""
-  if _STATE is not None:
-    with _STATE.lock:
-      _STATE.armed, _STATE.step, _STATE.chunk, _STATE.chunk_s = True, step, chunk, chunk_s
-
-
-def disarm() -> int | None:
-  """The run loop, leaving: a signal from now on ends the process at once. Returns the signal
-  that came while armed (None: none), for the loop to act on."""
-  if _STATE is None:
-    return None
-  with _STATE.lock:
-    _STATE.armed = False
-    return _STATE.signum
-
-
-def requested() -> int | None:
-  """The signal that asked the loop to stop at this chunk's end (None: none)."""
-  return None if _STATE is None else _STATE.signum
-
-
 def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False, prog: str = "pimax"):
   """From now on SIGINT and SIGTERM stop this process as the module says.
   Returns ``undo()``, which puts the handlers and the wakeup fd back as they were."""
-  global _STATE
   out = pathlib.Path(out)
-  state = _STATE = _State()
+  state = stop.begin()
   r, w = os.pipe()
   os.set_blocking(w, False)
   old_fd = signal.set_wakeup_fd(w)
@@ -147,13 +111,11 @@ def watch(out: pathlib.Path, steps: int | None = None, resume: bool = False, pro
   threading.Thread(target=wait, name="pimax-signals", daemon=True).start()
 
   def undo() -> None:
-    global _STATE
     done.set()
     for s, h in old.items():
       signal.signal(s, h)
     signal.set_wakeup_fd(old_fd)
-    if _STATE is state:
-      _STATE = None
+    stop.end(state)
     os.write(w, b"\0")  # wakes the thread, which sees `done` and returns
     os.close(w)
 

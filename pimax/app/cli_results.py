@@ -1,6 +1,6 @@
 """The commands that read results or make new ones from finished ones: report, animate, slim,
 migrate, join, optimum, tabular; and what every command shares (`CliError`, one writer per
-directory). The engine's commands (run, resume, analyze) are in `pimax.cli`."""
+directory). The engine's commands (run, resume, analyze) are in `pimax.app.cli`."""
 
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ def _join(args) -> int:
 
 
 def _migrate(args) -> int:
-  from pimax import migrate
+  from pimax.app import migrate
   for d in args.dirs:
     with writing(d):
       done = migrate.migrate(d)
@@ -119,7 +119,7 @@ def _optimum(args) -> int:
     raise CliError(f"--tol {args.tol}: must be > 0")
   if args.eta <= 0:
     raise CliError(f"--eta {args.eta}: must be > 0")
-  from pimax import optimum
+  from pimax.app import optimum
   out = optimum.run(args.paths, args.out, args.like, quiet=args.quiet, starts=args.starts, max_steps=args.max_steps,
                     tol=args.tol, eta=args.eta, command=" ".join(["pimax", *map(shlex.quote, map(str, args.argv))]))
   print(f"wrote {out}/optimum.csv, optimum.json, optimum_starts.npz and figures")

@@ -11,8 +11,8 @@ import pathlib
 import sys
 from typing import Any
 
-from pimax.cli_args import build as _parser
-from pimax.cli_results import RESULTS_COMMANDS, CliError, writing
+from pimax.app.cli_args import build as _parser
+from pimax.app.cli_results import RESULTS_COMMANDS, CliError, writing
 
 EXIT_USAGE, EXIT_INTERRUPTED = 2, 130
 
@@ -20,7 +20,7 @@ EXIT_USAGE, EXIT_INTERRUPTED = 2, 130
 def _prog() -> str:
   """The command for the hints pimax prints, as the user can type it: 'pimax' where the pimax
   on PATH is the one that ran (an activated environment, an installed tool) or for `python -m
-  pimax.cli`; else the path that ran ('.venv/bin/pimax'). Every hint and message uses it."""
+  pimax.app.cli`; else the path that ran ('.venv/bin/pimax'). Every hint and message uses it."""
   import shutil
   here = pathlib.Path(sys.argv[0]) if sys.argv and sys.argv[0] else pathlib.Path("pimax")
   if here.name != "pimax" or not here.parent.name:
@@ -96,6 +96,12 @@ def _dispatch(args) -> int:
   return _COMMANDS[args.cmd](args)  # argparse admits only the commands it was built with
 
 
+def _figure():
+  """The end-of-run figure the engine draws for the command line (`figures.intrinsic_pi`)."""
+  from pimax.report import figures
+  return figures.intrinsic_pi
+
+
 def _run(args) -> int:
   from pimax import config
   exp = config.load(args.config, args.set)  # before JAX is imported: a bad file fails at once
@@ -122,7 +128,8 @@ def _run(args) -> int:
   with writing(out, create=True):
     check_out(out, exp, locked=True)  # again, now that no other writer can change it
     _cpu_devices(exp, args.threads)
-    return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads), out, exp.steps)
+    return _engine(lambda api: api.run(exp, out, quiet=args.quiet, threads=args.threads, figure=_figure()), out,
+                   exp.steps)
 
 
 def _resume(args) -> int:
@@ -130,8 +137,8 @@ def _resume(args) -> int:
   exp, _ = results.read_config(args.dir)
   with writing(args.dir):
     _cpu_devices(exp, args.threads)
-    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads), args.dir,
-                   exp.steps, resume=True)
+    return _engine(lambda api: api.resume(args.dir, args.set, quiet=args.quiet, threads=args.threads,
+                                          figure=_figure()), args.dir, exp.steps, resume=True)
 
 
 def _analyze(args) -> int:
@@ -141,7 +148,8 @@ def _analyze(args) -> int:
     raise CliError(f"--steps={args.steps}: must be >= 1")
   with writing(args.dir):
     _cpu_devices(results.read_config(args.dir)[0], args.threads)
-    return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet, threads=args.threads),
+    return _engine(lambda api: api.analyze(args.dir, args.steps, quiet=args.quiet, threads=args.threads,
+                                           figure=_figure()),
                    args.dir / "analysis", args.steps)
 
 
@@ -212,10 +220,10 @@ def check_out(out: pathlib.Path, exp, locked: bool = False) -> None:
 def _engine(call, out: pathlib.Path, steps: int | None = None, resume: bool = False) -> int:
   """Imports JAX and the engine, runs ``call(api)``, prints the run's table; SIGINT (Ctrl-C) or
   SIGTERM, in any phase, ends it with exit code 130 or 143 and the step that is safe
-  (`pimax.stopper`: at the end of the chunk once the run is under way)."""
+  (`pimax.app.stopper`: at the end of the chunk once the run is under way)."""
   import logging
 
-  from pimax import stopper
+  from pimax.app import stopper
   # orbax logs each failure of its threads with a traceback (absl); pimax says what failed in one
   # line (`checkpoint.save_failed`) and what is saved.
   logging.getLogger("absl").setLevel(logging.CRITICAL)

@@ -3,7 +3,7 @@
 Each is a pure function of the update index ``k`` (the k-th sample, i.e. ``state.n + 1``
 before the update) and its parameters, which may be traced arrays (one value per run), and
 returns a float32 scalar. ``harmonic`` is the paper's default. `eta(kind, k, params)` picks
-one by its index in `pimax.config.SCHEDULES`, so runs with different schedules share one
+one by its index in `pimax.core.kinds.SCHEDULES`, so runs with different schedules share one
 compiled program. (optax's schedules have no inverse-time decay 1/(k+1), and we want every
 parameter as a per-run array: these five lines each are the whole of it.)
 """
@@ -13,7 +13,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pimax.config import SCHEDULES as NAMES
+from pimax.core.kinds import SCHEDULES as NAMES
 
 
 def harmonic(k):

@@ -6,7 +6,7 @@ controllers of a chain).
 
 Conventions:
   * ``k = n + 1`` is the index of the sample being absorbed. The caller picks
-    the policy step ``eta`` from a schedule of ``k`` (`pimax.schedules`), so the
+    the policy step ``eta`` from a schedule of ``k`` (`pimax.core.schedules`), so the
     rule itself never hides a learning-rate choice.
   * After the replicator step every entry of ``alpha`` is clamped to at least
     ``floor`` and its row renormalised (`clamp_rows`). The paper is silent on

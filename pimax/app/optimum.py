@@ -177,7 +177,7 @@ def _ascent(family, params, tol: float, check_every: int, max_steps: int, floor:
 
 def _full_family(delta, floor):
   """(J of a policy (S, A) on one model, its gradient F = dJ/dalpha, one natural-gradient step of a given size)."""
-  from pimax import rule
+  from pimax.core import rule
   grad = lambda a: rule.exact_gradient(delta, a)
   return (lambda a: rule.j_of(delta, a)), grad, (lambda a, eta: rule.replicator(a, grad(a), eta, floor))
 
@@ -187,7 +187,7 @@ def _split_family(delta, floor):
   factor stepped by its own gradient."""
   import jax
 
-  from pimax import maps, rule
+  from pimax.core import maps, rule
   jf = lambda lr: rule.j_of(delta, maps.combined_policy(lr[0], lr[1]))
   grad = jax.grad(jf)
   return jf, grad, (lambda lr, eta: jax.vmap(rule.replicator, in_axes=(0, 0, None, None))(lr, grad(lr), eta, floor))
@@ -231,7 +231,7 @@ def _summary(j_ends: np.ndarray, best: float, converged: np.ndarray, maxima: int
 def _controller_rows(m: Models, c: int, j: int, starts: int, delta, j_learned: float, a: dict, pis) -> list[dict]:
   """Run j's controller c: its rows (the full family, and for a combined controller the split
   subfamily and the full family from the same product starts) from its ascents ``a``."""
-  from pimax import rule
+  from pimax.core import rule
   spec = m.cohort
   base = dict(cohort=spec.index, label=spec.label, control=spec.control, bins=spec.bins, run=int(m.runs[j]),
               seed=int(m.seeds[j]), controller=c, starts=starts, j_learned=j_learned)
@@ -271,7 +271,7 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_step
   import jax.numpy as jnp
   from tqdm import tqdm
 
-  from pimax import maps, rule
+  from pimax.core import maps, rule
 
   # Every run's controller c of a cohort ascends at once (vmap over their models): on a CPU
   # one ascent's small operations cost more in dispatch than in arithmetic.
