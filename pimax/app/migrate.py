@@ -36,9 +36,9 @@ def migrated(meta: dict, timing: dict | None) -> dict:
   meta["layout"] = {"simulator": "mjx", **meta["layout"]}
   if "cohorts" not in meta:
     exp = cfg.from_dict(e)
-    meta["cohorts"] = [dict(index=i, label=cfg.label(*k), robots=k[0], control=k[1], bins=k[2],
-                            n_ctrl=cfg.controllers(k[0], k[1]), n_states=cfg.sensor_states(k[1], k[2]),
-                            runs=[r.index for r in v]) for i, (k, v) in enumerate(exp.cohorts().items())]
+    from pimax import results
+    meta["cohorts"] = [results.CohortInfo(index=i, robots=k[0], control=k[1], bins=k[2], runs=tuple(v)).to_record()
+                       for i, (k, v) in enumerate(exp.cohorts().items())]
   sim = dict(meta.get("simulator") or dict(resolved=meta["layout"]["simulator"],
                                            why="recorded before the simulator was a choice"))
   if "where" not in sim:

@@ -169,9 +169,11 @@ class CohortShape:
   """What a cohort's static shape (``robots``, ``control``, ``bins`` attributes) implies: shared by
   the plan's `CohortSpec` and the results' `CohortInfo`."""
 
-  robots: int  # the subclasses' fields (annotations only: this class is not a dataclass)
+  index: int  # the subclasses' fields (annotations only: this class is not a dataclass)
+  robots: int
   control: str
   bins: int
+  runs: tuple  # config.Run (or a plan's runs), each with its ``index``
 
   @property
   def key(self) -> tuple:
@@ -197,6 +199,12 @@ class CohortShape:
   def bound(self) -> float:
     """The intrinsic-PI bound of one controller: log2 S."""
     return math.log2(self.n_states)
+
+  def to_record(self) -> dict:
+    """config.json's entry for the cohort (its "cohorts" list): the static shape and its runs'
+    indices. `pimax.results.CohortInfo.from_record` reads it back."""
+    return dict(index=self.index, label=self.label, robots=self.robots, control=self.control, bins=self.bins,
+                n_ctrl=self.n_ctrl, n_states=self.n_states, runs=[r.index for r in self.runs])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -99,8 +99,7 @@ class Plan:
   def cohort_records(self) -> list[dict]:
     """config.json's "cohorts": each cohort's static shape and its runs, written once and read
     back by `pimax.results` (which never plans)."""
-    return [dict(index=c.index, label=c.label, robots=c.robots, control=c.control, bins=c.bins, n_ctrl=c.n_ctrl,
-                 n_states=c.n_states, runs=[r.index for r in c.runs]) for c in self.cohorts]
+    return [c.to_record() for c in self.cohorts]
 
   def layout(self) -> dict:
     """What bitwise reproducibility depends on (config.json's "layout"; a resume must match)."""

@@ -8,6 +8,7 @@ import json
 import os
 import pathlib
 import sys
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -32,12 +33,18 @@ class CohortInfo(cfg.CohortShape):
   def size(self) -> int:
     return len(self.runs)
 
+  @classmethod
+  def from_record(cls, record: dict, runs: Sequence) -> CohortInfo:
+    """The cohort of config.json's entry ``record`` (`CohortShape.to_record`); ``runs``: the
+    experiment's runs, which the entry names by index."""
+    return cls(index=record["index"], robots=record["robots"], control=record["control"], bins=record["bins"],
+               runs=tuple(runs[i] for i in record["runs"]))
+
 
 def cohorts_of(exp: cfg.Experiment, meta: dict) -> tuple:
   """The cohorts config.json recorded ("cohorts")."""
   runs = exp.runs()
-  return tuple(CohortInfo(index=c["index"], robots=c["robots"], control=c["control"], bins=c["bins"],
-                          runs=tuple(runs[i] for i in c["runs"])) for c in meta["cohorts"])
+  return tuple(CohortInfo.from_record(c, runs) for c in meta["cohorts"])
 
 
 # ------------------------------------------------------------------------------ config.json
