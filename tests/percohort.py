@@ -47,7 +47,7 @@ class RunParams:
 
 def run_params(spec: CohortSpec) -> dict:
   """Host (NumPy) RunParams fields of a cohort's padded runs (the engine's columns)."""
-  return layout.params_of(spec.padded_runs)
+  return dataclasses.asdict(layout.params_of(spec.padded_runs))
 
 
 @jax.tree_util.register_dataclass

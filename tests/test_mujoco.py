@@ -36,7 +36,7 @@ def test_flat_learning_is_bitwise_the_per_cohort_step(gradient):
   exp = config.from_dict(dict(FLAT, learning=dict(FLAT["learning"], gradient=gradient)))
   plan = plan_mod.make_plan(exp)
   flat = layout.layout(plan, range(len(plan.cohorts)))
-  fp = layout.RunParams(**{k: jnp.asarray(v) for k, v in layout.run_params(plan, flat).items()})
+  fp = jax.tree.map(jnp.asarray, layout.run_params(plan, flat))
   rng = np.random.default_rng(0)
   sensors = jnp.asarray(rng.uniform(-1.2, 1.2, (T, flat.wheels)), jnp.float32)
   centre = jnp.asarray(rng.uniform(-4.5, 4.5, (T, flat.runs, 2)), jnp.float32)

@@ -16,15 +16,16 @@ from pimax.engine.plan import Plan
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RunParams:
-  """The per-run values of a sweep (learning, sensor noise), one entry per flat run."""
+  """The per-run values of a sweep (learning, sensor noise), one entry per flat run: NumPy on
+  the host (`params_of`), JAX arrays in the program."""
 
-  schedule: jax.Array  # (N,) int32 index into config.SCHEDULES
-  eta0: jax.Array  # (N,) float32
-  eta_min: jax.Array  # (N,) float32
-  k0: jax.Array  # (N,) float32 (exact for k0 < 2^24)
-  floor: jax.Array  # (N,) float32
-  sensor_noise: jax.Array  # (N,) float32
-  seed: jax.Array  # (N,) uint32
+  schedule: jax.Array | np.ndarray  # (N,) int32 index into config.SCHEDULES
+  eta0: jax.Array | np.ndarray  # (N,) float32
+  eta_min: jax.Array | np.ndarray  # (N,) float32
+  k0: jax.Array | np.ndarray  # (N,) float32 (exact for k0 < 2^24)
+  floor: jax.Array | np.ndarray  # (N,) float32
+  sensor_noise: jax.Array | np.ndarray  # (N,) float32
+  seed: jax.Array | np.ndarray  # (N,) uint32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +144,7 @@ def layout(plan: Plan, cohorts) -> Flat:
               max_ctrl=max(p.n_ctrl for p in places), max_wheels=2 * int(run_robots.max()), noise=noise)
 
 
-def run_params(plan: Plan, flat: Flat) -> dict:
+def run_params(plan: Plan, flat: Flat) -> RunParams:
   """Host (NumPy) RunParams of every device's flat runs, device after device."""
   runs = []
   for d in range(plan.devices):
@@ -153,10 +154,10 @@ def run_params(plan: Plan, flat: Flat) -> dict:
   return params_of(runs)
 
 
-def params_of(runs) -> dict:
-  """Host (NumPy) RunParams fields of ``runs`` (config.Run), in their order."""
+def params_of(runs) -> RunParams:
+  """Host (NumPy) RunParams of ``runs`` (config.Run), in their order."""
   col = lambda f, dtype: np.asarray([f(r) for r in runs], dtype)
-  return dict(schedule=col(lambda r: schedules.index(r.learning.schedule), np.int32),
+  return RunParams(schedule=col(lambda r: schedules.index(r.learning.schedule), np.int32),
               eta0=col(lambda r: r.learning.eta0, np.float32),
               eta_min=col(lambda r: r.learning.eta_min, np.float32),
               k0=col(lambda r: r.learning.k0, np.float32),
