@@ -26,10 +26,6 @@ from pimax.engine import meta as chain_meta
 from pimax.engine.saved import SavedCohort
 
 
-def _point_index(exp: cfg.Experiment, run: cfg.Run) -> int:
-  return exp.physics_points().index(run.physics)
-
-
 def _match(by_key: dict, key_of, run, exp, pdir, swept: list) -> tuple:
   """(cohort index, position, run) of ``run``'s parent run, and whether its bins are upscaled from it."""
   if any(k not in run.values() for k in swept):
@@ -81,8 +77,8 @@ def seed(engine: program.Engine) -> tuple[tuple, dict, dict]:
         getattr(child.learner, k)[j] = v
       child.key[j] = parent_run_saved.key
       if not exp.init.fresh_physics:
-        theirs = parent.meta["models"][f"{parent_run.robots}/{_point_index(pexp, parent_run)}"]["state"]
-        mine = child_models[f"{run.robots}/{_point_index(exp, run)}"]["state"]
+        theirs = parent.meta["models"][chain_meta.model_key(pexp, parent_run)]["state"]
+        mine = child_models[chain_meta.model_key(exp, run)]["state"]
         if theirs != mine:
           raise cfg.ConfigError(f"--from {pdir}: the parent's physics state of robots={run.robots} does not fit this "
                                 f"chain model (state layout {theirs} != {mine}, e.g. another root or MuJoCo); "

@@ -30,12 +30,21 @@ def physics_points(exp: cfg.Experiment) -> list[dict]:
   return out
 
 
+def _key(robots: int, point: int) -> str:
+  return f"{robots}/{point}"
+
+
+def model_key(exp: cfg.Experiment, run: cfg.Run) -> str:
+  """The key of ``run``'s chain model in config.json's "models" (`model_fingerprints`)."""
+  return _key(run.robots, exp.physics_points().index(run.physics))
+
+
 def model_fingerprints(exp: cfg.Experiment) -> dict:
   """'<robots>/<point>' -> {"model": fingerprint of that chain's compiled model, "state": of its
   integration-state layout}, for every chain length and physics point (a run's saved physics
   is its chain's state)."""
-  return {f"{r}/{i}": dict(model=chain_model.fingerprint(r, cfg.resolved_params(p)),
-                           state=chain_model.state_fingerprint(r, cfg.resolved_params(p)))
+  return {_key(r, i): dict(model=chain_model.fingerprint(r, cfg.resolved_params(p)),
+                          state=chain_model.state_fingerprint(r, cfg.resolved_params(p)))
           for r in exp.robots for i, p in enumerate(exp.physics_points())}
 
 
