@@ -291,15 +291,13 @@ def optimise(models: list[Models], starts: int = 64, tol: float = 1e-5, max_step
     starts0 = jnp.asarray(np.stack([_dirichlet(rng, (starts, s_n, a_n)) for rng in rngs]))
     ends, j_ends, k, ok = full(deltas, starts0)
     from_learned, j_from_learned, _, _ = full(deltas, learned[:, None])
+    fam = dict(ends=ends, j_ends=j_ends, k=k, ok=ok, from_learned=from_learned, j_from_learned=j_from_learned)
     if spec.control == "combined":
       b = spec.bins
       lr0 = jnp.asarray(np.stack([_dirichlet(rng, (starts, 2, b, b)) for rng in rngs]))
       lr, j_split, ks, ok_s = split(deltas, lr0)
       pf, j_pf, kf, ok_f = full(deltas, product(lr0))
-      split_alphas = product(lr)
-    fam = dict(ends=ends, j_ends=j_ends, k=k, ok=ok, from_learned=from_learned, j_from_learned=j_from_learned)
-    if spec.control == "combined":
-      fam.update(lr=split_alphas, j_split=j_split, ks=ks, ok_s=ok_s, pf=pf, j_pf=j_pf, kf=kf, ok_f=ok_f)
+      fam.update(lr=product(lr), j_split=j_split, ks=ks, ok_s=ok_s, pf=pf, j_pf=j_pf, kf=kf, ok_f=ok_f)
     for j in range(len(m.runs)):
       rows += _controller_rows(m, c, j, starts, deltas[j], float(j_one(deltas[j], learned[j])),
                                {key: v[j] for key, v in fam.items()}, pis)
